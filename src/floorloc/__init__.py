@@ -1,0 +1,21 @@
+"""floorloc: localize a mobile robot from load cells under the floor.
+
+The floor is a Kirchhoff-Love plate (ACM finite elements); exact influence
+fields (reciprocity) turn a robot pose into the reading of every sensor.
+"""
+
+from floorloc.config import FloorConfig, load_config, parse_config
+from floorloc.errors import ConfigError, FloorlocError, MechanismError, OffPlateError
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "ConfigError",
+    "FloorConfig",
+    "FloorlocError",
+    "MechanismError",
+    "OffPlateError",
+    "load_config",
+    "parse_config",
+    "__version__",
+]

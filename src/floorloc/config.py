@@ -1,0 +1,344 @@
+"""The floor description: TOML -> a validated, frozen config.  The only module that knows the file format.
+
+Every problem is reported at once, each as ``key.path: what is wrong (got value)``.
+Units are SI throughout: m, N, Pa, kg.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import tomllib
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from floorloc.errors import ConfigError
+
+EdgeKind = Literal["free", "simply_supported", "clamped"]
+EDGE_NAMES = ("left", "right", "bottom", "top")
+EDGE_KINDS = ("free", "simply_supported", "clamped")
+STRESS_COMPONENTS = ("xx", "yy", "xy")
+
+#: Largest mesh accepted (nodes); beyond it a solve would not fit in memory on a workstation.
+MAX_NODES = 2_000_000
+
+
+class _Frozen(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+Point = tuple[float, float]
+
+
+class Edges(_Frozen):
+    """Boundary condition of each plate edge: left (x = 0), right (x = Lx), bottom (y = 0), top (y = Ly)."""
+
+    left: EdgeKind
+    right: EdgeKind
+    bottom: EdgeKind
+    top: EdgeKind
+
+
+class Plate(_Frozen):
+    size: tuple[float, float] = Field(description="Lx, Ly [m]; the plate spans [0, Lx] x [0, Ly]")
+    thickness: float = Field(gt=0, description="[m]")
+    youngs_modulus: float = Field(gt=0, description="[Pa]")
+    poisson_ratio: float = Field(ge=0, lt=0.5)
+    element_size: float = Field(gt=0, description="largest element edge [m]")
+    edges: Edges
+
+    @field_validator("size")
+    @classmethod
+    def _positive_size(cls, v):
+        if min(v) <= 0:
+            raise ValueError(f"both sides must be > 0 (got {_fmt(list(v))})")
+        return v
+
+    @field_validator("edges", mode="before")
+    @classmethod
+    def _one_kind_for_all(cls, v):
+        if isinstance(v, str):
+            if v not in EDGE_KINDS:
+                raise ValueError(f"must be one of {_choices(EDGE_KINDS)} or a table per edge (got {v!r})")
+            return {name: v for name in EDGE_NAMES}
+        return v
+
+
+class Support(_Frozen):
+    """A point that carries load and measures nothing (a pedestal, a foot)."""
+
+    position: Point
+    stiffness: float | Literal["rigid"] = Field(description='"rigid" or [N/m]')
+
+    @field_validator("stiffness", mode="before")
+    @classmethod
+    def _rigid_or_positive(cls, v):
+        return _rigid_or_positive(v)
+
+
+class Sensor(_Frozen):
+    id: str = Field(min_length=1)
+    kind: Literal["load_cell", "stress"]
+    position: Point
+    stiffness: float | None = Field(default=None, gt=0, description="[N/m], load cells only")
+    component: Literal["xx", "yy", "xy"] | None = Field(
+        default=None, description="stress sensors only: which top-surface stress [Pa]"
+    )
+    noise_std: float = Field(gt=0, description="[N] for load cells, [Pa] for stress sensors")
+
+    @property
+    def unit(self) -> str:
+        return "N" if self.kind == "load_cell" else "Pa"
+
+
+class Robot(_Frozen):
+    mass: float = Field(gt=0, description="[kg]")
+    wheels: tuple[Point, ...] = Field(min_length=3, description="contact points in the body frame, x forward [m]")
+    center_of_mass: Point = Field(description="in the body frame [m]")
+
+
+class FloorConfig(_Frozen):
+    """A floor: the plate, what holds it, what measures it, and the robot that drives on it."""
+
+    name: str | None = None
+    plate: Plate
+    supports: tuple[Support, ...] = ()
+    sensors: tuple[Sensor, ...] = Field(min_length=1)
+    robot: Robot | None = None
+
+    @property
+    def sensor_ids(self) -> list[str]:
+        return [s.id for s in self.sensors]
+
+    def model_key(self) -> str:
+        """sha256 of everything the plate model depends on (not noise, not the robot)."""
+        desc = {
+            "plate": self.plate.model_dump(mode="json"),
+            "supports": [s.model_dump(mode="json") for s in self.supports],
+            "sensors": [s.model_dump(mode="json", exclude={"noise_std"}) for s in self.sensors],
+        }
+        return hashlib.sha256(json.dumps(desc, sort_keys=True).encode()).hexdigest()
+
+
+# ----------------------------------------------------------------------------- loading
+
+
+def load_config(path: str | Path) -> FloorConfig:
+    """Read and validate a floor TOML file.  Raises ConfigError naming the file and each problem."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(["no such file"], source=str(path)) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError([f"cannot read ({exc})"], source=str(path)) from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError([f"invalid TOML: {exc}"], source=str(path)) from None
+    return parse_config(data, source=str(path))
+
+
+def parse_config(data: dict[str, Any], source: str | None = None) -> FloorConfig:
+    """Validate a floor description already parsed into Python objects."""
+    try:
+        cfg = FloorConfig.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(_pydantic_problems(exc), source=source) from None
+    problems = semantic_problems(cfg)
+    if problems:
+        raise ConfigError(problems, source=source)
+    return cfg
+
+
+def semantic_problems(cfg: FloorConfig) -> list[str]:
+    """Problems that involve more than one key: positions off the plate, duplicate ids, physics."""
+    out: list[str] = []
+    lx, ly = cfg.plate.size
+    tol = 1e-9 * max(lx, ly)
+
+    def on_plate(p: Point) -> bool:
+        return -tol <= p[0] <= lx + tol and -tol <= p[1] <= ly + tol
+
+    plate_desc = f"[0, {_fmt(lx)}] x [0, {_fmt(ly)}]"
+    for kind, items in (("supports", cfg.supports), ("sensors", cfg.sensors)):
+        for i, item in enumerate(items):
+            if not on_plate(item.position):
+                out.append(f"{kind}[{i}].position: off the plate {plate_desc} (got {_fmt(list(item.position))})")
+
+    seen: dict[str, int] = {}
+    for i, s in enumerate(cfg.sensors):
+        if s.id in seen:
+            out.append(f"sensors[{i}].id: duplicate id {s.id!r} (also sensors[{seen[s.id]}])")
+        seen.setdefault(s.id, i)
+        if s.kind == "load_cell":
+            if s.stiffness is None:
+                out.append(f"sensors[{i}].stiffness: required for a load_cell (sensor {s.id!r})")
+            if s.component is not None:
+                out.append(f"sensors[{i}].component: only stress sensors have a component (sensor {s.id!r})")
+        else:
+            if s.stiffness is not None:
+                out.append(f"sensors[{i}].stiffness: only load cells have a stiffness (sensor {s.id!r})")
+            if s.component is None:
+                out.append(
+                    f"sensors[{i}].component: required for a stress sensor, one of {_choices(STRESS_COMPONENTS)} "
+                    f"(sensor {s.id!r})"
+                )
+
+    # Two springs or a spring and a rigid pin at one point are almost certainly a typo.
+    held: dict[tuple[float, float], str] = {}
+    points = [(f"supports[{i}]", s.position) for i, s in enumerate(cfg.supports)]
+    points += [(f"sensors[{i}]", s.position) for i, s in enumerate(cfg.sensors) if s.kind == "load_cell"]
+    for where, p in points:
+        key = (round(p[0] / tol), round(p[1] / tol)) if tol > 0 else p
+        if key in held:
+            out.append(f"{where}.position: same point as {held[key]} (got {_fmt(list(p))})")
+        held.setdefault(key, where)
+
+    estimate = (math.ceil(lx / cfg.plate.element_size) + len(points) + len(cfg.sensors) + 1) * (
+        math.ceil(ly / cfg.plate.element_size) + len(points) + len(cfg.sensors) + 1
+    )
+    if estimate > MAX_NODES:
+        out.append(
+            f"plate.element_size: too small for a {_fmt(lx)} x {_fmt(ly)} m plate "
+            f"(about {estimate:,} nodes, limit {MAX_NODES:,}) (got {_fmt(cfg.plate.element_size)})"
+        )
+
+    if not out:
+        reason = mechanism_reason(cfg)
+        if reason:
+            out.append(f"plate: not held, it could move as a rigid body ({reason})")
+    if cfg.robot is not None:
+        out.extend(_robot_problems(cfg.robot))
+    return out
+
+
+def mechanism_reason(cfg: FloorConfig) -> str | None:
+    """Why the plate is a mechanism, or None if its rigid-body motions w = a + b x + c y are all restrained.
+
+    Each constraint on w at (x, y) restrains the row (1, x, y); a clamped edge
+    also restrains the rotations (0, 1, 0) and (0, 0, 1).  Full rank 3 means held.
+    """
+    lx, ly = cfg.plate.size
+    rows: list[tuple[float, float, float]] = []
+    edge_points = {"left": [(0, 0), (0, ly)], "right": [(lx, 0), (lx, ly)], "bottom": [(0, 0), (lx, 0)], "top": [(0, ly), (lx, ly)]}
+    for name in EDGE_NAMES:
+        kind = getattr(cfg.plate.edges, name)
+        if kind != "free":
+            rows += [(1.0, x / lx, y / ly) for x, y in edge_points[name]]
+        if kind == "clamped":
+            rows += [(0.0, 1.0, 0.0), (0.0, 0.0, 1.0)]
+    held = [s.position for s in cfg.supports] + [s.position for s in cfg.sensors if s.kind == "load_cell"]
+    rows += [(1.0, x / lx, y / ly) for x, y in held]
+    rank = np.linalg.matrix_rank(np.array(rows).reshape(-1, 3), tol=1e-9) if rows else 0
+    if rank == 3:
+        return None
+    if rank == 0:
+        return "all edges free and no supports or load cells"
+    return "free edges and fewer than three non-collinear supports or load cells"
+
+
+def _robot_problems(robot: Robot) -> list[str]:
+    from floorloc.robot import wheel_loads  # robot physics lives there; imported late to keep config light
+
+    wheels = np.array(robot.wheels)
+    a = np.vstack([np.ones(len(wheels)), wheels.T])
+    if np.linalg.matrix_rank(a, tol=1e-9 * max(1.0, np.abs(wheels).max())) < 3:
+        return ["robot.wheels: all wheels on one line, the robot would tip over"]
+    loads = wheel_loads(robot.mass, wheels, np.array(robot.center_of_mass))
+    bad = np.flatnonzero(loads <= 0)
+    if bad.size:
+        i = int(bad[0])
+        return [
+            f"robot.center_of_mass: outside the wheels' support polygon, robot.wheels[{i}] would carry "
+            f"{loads[i]:.3g} N (got {_fmt(list(robot.center_of_mass))})"
+        ]
+    return []
+
+
+def _rigid_or_positive(v):
+    if isinstance(v, str):
+        if v != "rigid":
+            raise ValueError(f'must be "rigid" or a stiffness in N/m (got {v!r})')
+        return v
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ValueError(f'must be "rigid" or a stiffness in N/m (got {v!r})')
+    if not math.isfinite(v) or v <= 0:
+        raise ValueError(f"must be > 0 (got {_fmt(v)})")
+    return float(v)
+
+
+# ----------------------------------------------------------------------------- messages
+
+
+def _pydantic_problems(exc: ValidationError) -> list[str]:
+    problems = []
+    for err in exc.errors(include_url=False):
+        loc = _loc(err["loc"])
+        problems.append(f"{loc}: {_message(err)}" if loc else _message(err))
+    return problems
+
+
+def _loc(parts) -> str:
+    out = ""
+    for part in parts:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        elif "[" in str(part) or "function" in str(part):
+            continue  # pydantic's internal union/validator tags
+        else:
+            out += ("." if out else "") + str(part)
+    return out
+
+
+def _message(err: dict) -> str:
+    kind, ctx, got = err["type"], err.get("ctx", {}), err.get("input")
+    bounds = {"greater_than": ">", "greater_than_equal": ">=", "less_than": "<", "less_than_equal": "<="}
+    if kind in bounds:
+        (limit,) = (v for k, v in ctx.items() if k in ("gt", "ge", "lt", "le"))
+        return f"must be {bounds[kind]} {_fmt(limit)} (got {_fmt(got)})"
+    if kind == "missing":
+        return "missing required key"
+    if kind == "extra_forbidden":
+        return f"unknown key (got {_fmt(got)})"
+    if kind == "literal_error":
+        return f"must be {ctx['expected']} (got {_fmt(got)})"
+    if kind == "finite_number":
+        return f"must be a finite number (got {_fmt(got)})"
+    if kind in ("float_parsing", "float_type", "int_parsing", "int_type"):
+        return f"must be a number (got {_fmt(got)})"
+    if kind in ("string_type",):
+        return f"must be a string (got {_fmt(got)})"
+    if kind in ("tuple_type", "list_type"):
+        return f"must be a list (got {_fmt(got)})"
+    if kind in ("model_type", "dict_type", "model_attributes_type"):
+        return f"must be a table (got {_fmt(got)})"
+    if kind == "too_short":
+        return f"needs at least {ctx.get('min_length')} items (got {ctx.get('actual_length')})"
+    if kind == "too_long":
+        return f"takes at most {ctx.get('max_length')} items (got {ctx.get('actual_length')})"
+    if kind == "string_too_short":
+        return "must not be empty"
+    if kind == "value_error":
+        return str(ctx.get("error", err["msg"]))
+    return f"{err['msg'][:1].lower()}{err['msg'][1:]} (got {_fmt(got)})"
+
+
+def _fmt(v) -> str:
+    if isinstance(v, float):
+        return f"{v:g}"
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_fmt(x) for x in v) + "]"
+    if isinstance(v, str):
+        return repr(v)
+    if isinstance(v, dict):
+        return "{...}"
+    return str(v)
+
+
+def _choices(values) -> str:
+    return ", ".join(repr(v) for v in values[:-1]) + f" or {values[-1]!r}"

@@ -1,0 +1,64 @@
+"""A floor as the rest of floorloc sees it: a config, its plate model, its influence field and its robot."""
+
+from __future__ import annotations
+
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+
+from floorloc.config import FloorConfig
+from floorloc.errors import FloorlocError, OffPlateError
+from floorloc.plate.influence import InfluenceField, influence_field
+from floorloc.plate.model import PlateModel
+from floorloc.robot import RobotModel
+
+
+class Floor:
+    """The measurement model: pose -> every sensor's reading.
+
+    The plate model is assembled and the influence field computed (or read
+    from the disk cache) only when first needed.
+    """
+
+    def __init__(self, cfg: FloorConfig, cache_dir: str | Path | None = None, use_cache: bool = True):
+        self.cfg = cfg
+        self._cache_dir = cache_dir
+        self._use_cache = use_cache
+
+    @cached_property
+    def model(self) -> PlateModel:
+        return PlateModel(self.cfg)
+
+    @cached_property
+    def field(self) -> InfluenceField:
+        model = self.__dict__.get("model")  # reuse a factorization already made
+        return influence_field(self.cfg, self._cache_dir, self._use_cache, model=model)
+
+    @cached_property
+    def robot(self) -> RobotModel:
+        if self.cfg.robot is None:
+            raise FloorlocError("config has no [robot] section")
+        return RobotModel.from_config(self.cfg.robot)
+
+    @property
+    def sensor_ids(self) -> list[str]:
+        return self.cfg.sensor_ids
+
+    @property
+    def noise_std(self) -> np.ndarray:
+        """(S,) [N or Pa]."""
+        return np.array([s.noise_std for s in self.cfg.sensors])
+
+    def pose_readings(self, poses: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """poses (M, 3) [m, m, rad] -> (M, S) [N or Pa]; NaN rows where a wheel is off the plate."""
+        return self.field.pose_readings(poses, self.robot.wheels, self.robot.loads, out=out)
+
+    def check_pose(self, pose) -> None:
+        """OffPlateError naming the first wheel off the plate at ``pose`` (3,)."""
+        lx, ly = self.cfg.plate.size
+        for i, (x, y) in enumerate(self.robot.wheel_positions(np.asarray(pose, dtype=float))[0]):
+            if not (0.0 <= x <= lx and 0.0 <= y <= ly):
+                raise OffPlateError(
+                    f"robot.wheels[{i}] is at ({x:.4g}, {y:.4g}), off the plate [0, {lx:g}] x [0, {ly:g}]"
+                )

@@ -1,0 +1,277 @@
+"""Exact influence fields by reciprocity, their batch evaluator, and their disk cache.
+
+Every reading is linear in the loads: reading_s = L_s . d = L_s . K^-1 f.
+K is symmetric, so reading_s = g_s . f with g_s = K^-1 L_s (Maxwell-Betti).
+One factorization and one solve per sensor give g_s, and a unit load at any
+point p contributes f = N(p)^T, so its reading is N(p) . g_s: the sensor's
+nodal field interpolated with the element's own shape functions.  That is the
+FEM answer itself, not a tabulated approximation.
+
+Per element we store the 12 monomial coefficients of each sensor's field,
+``coeffs[e] = C^-1 (T_e * g_s[dofs_e])`` (E, 12, S), so a reading costs one
+element lookup, 12 monomials and 12 x S multiply-adds per wheel.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import tempfile
+import time
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+
+import numba
+import numpy as np
+
+from floorloc.config import FloorConfig
+from floorloc.plate import element
+from floorloc.plate.model import PlateModel
+
+log = logging.getLogger(__name__)
+
+#: Bump when the stored arrays or their meaning change; old cache files are then ignored.
+CACHE_FORMAT = 1
+
+# A point this fraction of the plate size outside an edge still counts as on it.
+_EDGE_TOL = 1e-9
+
+# Let LLVM fuse and reorder the multiply-adds, but keep NaN and inf semantics: off-plate rows are NaN.
+_FAST = {"contract", "reassoc", "arcp", "nsz"}
+
+
+@dataclass(frozen=True)
+class InfluenceField:
+    """Every sensor's response to a unit downward load anywhere on the plate.
+
+    xs (nx + 1,), ys (ny + 1,) [m]: the mesh lines; coeffs (E, 12, S): per
+    element e = j * nx + i, the monomial coefficients (in the element's
+    reference coordinates) of each sensor's reading per newton [N/N or Pa/N].
+    """
+
+    xs: np.ndarray
+    ys: np.ndarray
+    coeffs: np.ndarray
+    sensor_ids: tuple[str, ...]
+    key: str = ""
+
+    @classmethod
+    def from_model(cls, model: PlateModel, key: str = "") -> "InfluenceField":
+        """One factorization (shared with the model) and one solve per sensor."""
+        g = np.zeros_like(model.sensor_functionals)
+        g[model.free] = model.factor.solve(model.free_functionals)
+        mesh = model.mesh
+        hx, hy = mesh.element_sizes
+        g_e = g[mesh.element_dofs] * element.dof_scale(hx, hy)[:, :, None]  # (E, 12 DOFs, S)
+        coeffs = np.einsum("kj,ejs->eks", element.C_INV, g_e)
+        return cls(mesh.xs.copy(), mesh.ys.copy(), np.ascontiguousarray(coeffs), tuple(model.sensor_ids), key)
+
+    @cached_property
+    def _grid(self) -> tuple:
+        """(xs, x table, 1/x step, ys, y table, 1/y step) for the kernels."""
+        return (self.xs, *cell_table(self.xs), self.ys, *cell_table(self.ys))
+
+    @property
+    def n_sensors(self) -> int:
+        return self.coeffs.shape[2]
+
+    def point_readings(self, points: np.ndarray, loads: np.ndarray) -> np.ndarray:
+        """Readings for sets of point loads.
+
+        points (M, n, 2) [m], loads (M, n) or (n,) [N] -> (M, S) [N or Pa].
+        A row with any point off the plate is NaN.
+        """
+        pts = np.ascontiguousarray(np.asarray(points, dtype=float).reshape(-1, np.shape(points)[-2], 2))
+        loads = np.ascontiguousarray(np.broadcast_to(np.asarray(loads, dtype=float), pts.shape[:2]))
+        out = np.empty((pts.shape[0], self.n_sensors))
+        _point_readings(pts, loads, self._grid, self.coeffs, out)
+        return out
+
+    def pose_readings(self, poses: np.ndarray, wheels: np.ndarray, loads: np.ndarray, out: np.ndarray | None = None):
+        """Readings for a robot at each pose, the hot path of every filter.
+
+        poses (M, 3) [m, m, rad]; wheels (n, 2) body frame [m]; loads (n,) [N]
+        -> (M, S) [N or Pa].  A pose with any wheel off the plate gives a NaN row.
+        ``out`` (M, S) may be passed to avoid an allocation.
+        """
+        poses = np.ascontiguousarray(poses, dtype=float).reshape(-1, 3)
+        if out is None:
+            out = np.empty((poses.shape[0], self.n_sensors))
+        _pose_readings(
+            poses,
+            np.ascontiguousarray(wheels, dtype=float).reshape(-1, 2),
+            np.ascontiguousarray(loads, dtype=float).ravel(),
+            self._grid,
+            self.coeffs,
+            out,
+        )
+        return out
+
+    # ------------------------------------------------------------------ storage
+
+    def save(self, path: str | Path) -> None:
+        """Write as npz (no pickle), atomically: a reader never sees half a file."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                np.savez(
+                    fh,
+                    format=np.array(CACHE_FORMAT),
+                    key=np.array(self.key),
+                    xs=self.xs,
+                    ys=self.ys,
+                    coeffs=self.coeffs,
+                    sensor_ids=np.array(self.sensor_ids, dtype=str),
+                )
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+
+    @classmethod
+    def load(cls, path: str | Path) -> "InfluenceField":
+        """Read a file written by ``save``.  ValueError if it is not one (or of another format)."""
+        with np.load(path, allow_pickle=False) as z:
+            if int(z["format"]) != CACHE_FORMAT:
+                raise ValueError(f"cache format {int(z['format'])}, expected {CACHE_FORMAT}")
+            return cls(z["xs"], z["ys"], np.ascontiguousarray(z["coeffs"]), tuple(str(s) for s in z["sensor_ids"]), str(z["key"]))
+
+
+def default_cache_dir() -> Path:
+    """$FLOORLOC_CACHE_DIR, else the user cache directory of the platform."""
+    env = os.environ.get("FLOORLOC_CACHE_DIR")
+    if env:
+        return Path(env)
+    import platformdirs
+
+    return Path(platformdirs.user_cache_dir("floorloc"))
+
+
+def influence_field(
+    cfg: FloorConfig, cache_dir: str | Path | None = None, use_cache: bool = True, model: PlateModel | None = None
+) -> InfluenceField:
+    """The influence field of a floor, from the disk cache when this floor was seen before.
+
+    The cache file is keyed by a hash of everything the plate model depends on
+    (plate, supports, sensor kinds, positions and stiffnesses), so editing the
+    floor invalidates it and editing noise or the robot does not.  A damaged
+    cache file is recomputed and replaced.
+    """
+    key = f"{CACHE_FORMAT}-{cfg.model_key()}"
+    path = Path(cache_dir or default_cache_dir()) / f"influence-{key[:26]}.npz"
+    if use_cache and path.exists():
+        try:
+            field = InfluenceField.load(path)
+            if field.key == key and field.sensor_ids == tuple(cfg.sensor_ids):
+                log.info("influence field loaded from %s", path)
+                return field
+        except Exception as exc:  # a damaged or foreign file: recompute below
+            log.warning("ignoring unreadable cache file %s (%s)", path, exc)
+    t0 = time.perf_counter()
+    field = InfluenceField.from_model(model or PlateModel(cfg), key)
+    log.info("influence field computed in %.3f s", time.perf_counter() - t0)
+    if use_cache:
+        try:
+            field.save(path)
+        except OSError as exc:  # a read-only cache is not fatal
+            log.warning("could not write cache file %s (%s)", path, exc)
+    return field
+
+
+# ---------------------------------------------------------------------- kernels
+
+
+def cell_table(lines: np.ndarray, max_size: int = 1 << 20) -> tuple[np.ndarray, float]:
+    """A uniform lookup table for ``_cell``: table[k] is the cell holding k * step.
+
+    With ``step`` no larger than the smallest cell, a bin overlaps at most two
+    cells, so a lookup is one multiply, one load and one comparison instead of
+    a branchy binary search.  lines (n + 1,) [m] -> (table (K,) int64, 1 / step [1/m]).
+    """
+    length = lines[-1] - lines[0]
+    size = int(min(max_size, np.ceil(length / np.diff(lines).min()) + 1))
+    step = length / (size - 1) if size > 1 else length
+    starts = lines[0] + step * np.arange(size + 1)
+    table = np.clip(np.searchsorted(lines, starts, side="right") - 1, 0, lines.size - 2)
+    return table.astype(np.int64), 1.0 / step
+
+
+@numba.njit(cache=True, inline="always")
+def _cell(lines, table, inv_step, v):
+    """Index i with lines[i] <= v < lines[i+1] (the last cell holds the far edge); v must be on the plate.
+
+    The first correction is branch-free (a data-dependent branch here costs
+    more than everything else in the kernel); the loop only runs for meshes
+    whose smallest cell is below the table's step.
+    """
+    last = lines.size - 2
+    i = table[min(max(int((v - lines[0]) * inv_step), 0), table.size - 1)]
+    i += np.int64((i < last) & (v >= lines[i + 1]))
+    while i < last and v >= lines[i + 1]:
+        i += 1
+    return i
+
+
+@numba.njit(cache=True, inline="always")
+def _add_point_load(x, y, p, grid, coeffs, out, m):
+    """out[m] += p * field(x, y); returns False if (x, y) is off the plate (NaN included).
+
+    Indexing ``out[m, s]`` and ``coeffs[e, k, s]`` directly (no row views)
+    lets LLVM keep the 12-term sums in registers: twice as fast.
+    """
+    xs, xtab, xinv, ys, ytab, yinv = grid
+    lx, ly = xs[xs.size - 1], ys[ys.size - 1]
+    inside = (x >= -_EDGE_TOL * lx) & (x <= lx * (1 + _EDGE_TOL)) & (y >= -_EDGE_TOL * ly) & (y <= ly * (1 + _EDGE_TOL))
+    # Clamp instead of returning early: a branch here halves the speed.  The
+    # caller turns the row into NaN when any point was off.
+    x = min(x, lx) if x > 0.0 else 0.0  # NaN -> 0.0 too
+    y = min(y, ly) if y > 0.0 else 0.0
+    i = _cell(xs, xtab, xinv, x)
+    j = _cell(ys, ytab, yinv, y)
+    a = (x - xs[i]) / (xs[i + 1] - xs[i])
+    b = (y - ys[j]) / (ys[j + 1] - ys[j])
+    e = j * (xs.size - 1) + i
+    a2, b2 = a * a, b * b
+    m0, m1, m2, m3, m4, m5 = p, p * a, p * b, p * a2, p * a * b, p * b2
+    m6, m7, m8, m9, m10, m11 = m3 * a, m3 * b, m1 * b2, m5 * b, m3 * a * b, m1 * b2 * b
+    for s in range(coeffs.shape[2]):
+        out[m, s] += (
+            m0 * coeffs[e, 0, s] + m1 * coeffs[e, 1, s] + m2 * coeffs[e, 2, s] + m3 * coeffs[e, 3, s]
+            + m4 * coeffs[e, 4, s] + m5 * coeffs[e, 5, s] + m6 * coeffs[e, 6, s] + m7 * coeffs[e, 7, s]
+            + m8 * coeffs[e, 8, s] + m9 * coeffs[e, 9, s] + m10 * coeffs[e, 10, s] + m11 * coeffs[e, 11, s]
+        )
+    return inside
+
+
+@numba.njit(cache=True, fastmath=_FAST)
+def _pose_readings(poses, wheels, loads, grid, coeffs, out):
+    n_sensors = coeffs.shape[2]
+    for m in range(poses.shape[0]):
+        for k in range(n_sensors):
+            out[m, k] = 0.0
+        cos, sin = np.cos(poses[m, 2]), np.sin(poses[m, 2])
+        inside = True
+        for w in range(wheels.shape[0]):
+            x = poses[m, 0] + cos * wheels[w, 0] - sin * wheels[w, 1]
+            y = poses[m, 1] + sin * wheels[w, 0] + cos * wheels[w, 1]
+            inside &= _add_point_load(x, y, loads[w], grid, coeffs, out, m)
+        if not inside:
+            for k in range(n_sensors):
+                out[m, k] = np.nan
+
+
+@numba.njit(cache=True, fastmath=_FAST)
+def _point_readings(points, loads, grid, coeffs, out):
+    n_sensors = coeffs.shape[2]
+    for m in range(points.shape[0]):
+        for k in range(n_sensors):
+            out[m, k] = 0.0
+        inside = True
+        for w in range(points.shape[1]):
+            inside &= _add_point_load(points[m, w, 0], points[m, w, 1], loads[m, w], grid, coeffs, out, m)
+        if not inside:
+            for k in range(n_sensors):
+                out[m, k] = np.nan

@@ -1,0 +1,72 @@
+"""The robot as the floor feels it: wheel contact points and the load on each.
+
+A pose is (x, y, theta) [m, m, rad]: the position of the body-frame origin in
+the floor frame and the heading of the body x axis (forward) from the floor x
+axis.  With ``center_of_mass = [0, 0]`` the pose is the centre of mass, as in
+the paper (eq 15).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+#: Standard gravity [m/s^2].
+GRAVITY = 9.80665
+
+
+def wheel_loads(mass: float, wheels: np.ndarray, center_of_mass: np.ndarray) -> np.ndarray:
+    """Static vertical load on each wheel [N], positive pressing down.
+
+    mass [kg]; wheels (n, 2) and center_of_mass (2,) in the body frame [m] -> (n,) [N].
+
+    The loads balance the weight W = m g and its moment about both axes:
+    sum F = W, sum F r = W c.  With three wheels that fixes them.  With more the
+    problem is statically indeterminate, and we take the **least-norm**
+    solution, which is exactly a rigid chassis on equally stiff wheels (or
+    suspension) on a rigid floor: the chassis settles as a plane, so each load
+    is affine in the wheel position, F_i = a + b x_i + c y_i.  Four wheels in a
+    rectangle with the centre of mass in the middle each carry W/4.
+    """
+    r = np.asarray(wheels, dtype=float).reshape(-1, 2)
+    c = np.asarray(center_of_mass, dtype=float)
+    weight = mass * GRAVITY
+    a = np.vstack([np.ones(len(r)), r.T])  # (3, n)
+    b = weight * np.array([1.0, c[0], c[1]])
+    return a.T @ np.linalg.solve(a @ a.T, b)
+
+
+def wheel_positions(poses: np.ndarray, wheels: np.ndarray) -> np.ndarray:
+    """Wheel contact points in the floor frame.
+
+    poses (M, 3) [m, m, rad]; wheels (n, 2) body frame [m] -> (M, n, 2) [m].
+    """
+    p = np.atleast_2d(np.asarray(poses, dtype=float))
+    r = np.asarray(wheels, dtype=float).reshape(-1, 2)
+    c, s = np.cos(p[:, 2])[:, None], np.sin(p[:, 2])[:, None]
+    x = p[:, 0:1] + c * r[:, 0] - s * r[:, 1]
+    y = p[:, 1:2] + s * r[:, 0] + c * r[:, 1]
+    return np.stack([x, y], axis=-1)
+
+
+@dataclass(frozen=True)
+class RobotModel:
+    """Wheel layout (n, 2) [m] in the body frame and the load on each wheel (n,) [N]."""
+
+    wheels: np.ndarray
+    loads: np.ndarray
+
+    @classmethod
+    def from_config(cls, robot) -> "RobotModel":
+        wheels = np.array(robot.wheels, dtype=float)
+        return cls(wheels, wheel_loads(robot.mass, wheels, np.array(robot.center_of_mass)))
+
+    @property
+    def weight(self) -> float:
+        """Total load [N]."""
+        return float(self.loads.sum())
+
+    def wheel_positions(self, poses: np.ndarray) -> np.ndarray:
+        """poses (M, 3) -> (M, n, 2) [m]."""
+        return wheel_positions(poses, self.wheels)
