@@ -148,7 +148,7 @@ def parse_config(data: dict[str, Any], source: str | None = None) -> FloorConfig
     try:
         cfg = FloorConfig.model_validate(data)
     except ValidationError as exc:
-        raise ConfigError(_pydantic_problems(exc), source=source) from None
+        raise ConfigError(_pydantic_problems(exc, data), source=source) from None
     problems = semantic_problems(cfg)
     if problems:
         raise ConfigError(problems, source=source)
@@ -275,12 +275,30 @@ def _rigid_or_positive(v):
 # ----------------------------------------------------------------------------- messages
 
 
-def _pydantic_problems(exc: ValidationError) -> list[str]:
+def _pydantic_problems(exc: ValidationError, data) -> list[str]:
     problems = []
-    for err in exc.errors(include_url=False):
+    errors = exc.errors(include_url=False)
+    for err in errors:
+        # A list whose bad item was dropped also looks "too short": report the item only.
+        if err["type"] == "too_short" and any(
+            len(o["loc"]) > len(err["loc"]) and o["loc"][: len(err["loc"])] == err["loc"] for o in errors
+        ):
+            continue
         loc = _loc(err["loc"])
-        problems.append(f"{loc}: {_message(err)}" if loc else _message(err))
+        line = f"{loc}: {_message(err)}" if loc else _message(err)
+        problems.append(line + _sensor_name(err["loc"], data))
     return problems
+
+
+def _sensor_name(loc, data) -> str:
+    """' (sensor 's4')' when the problem is inside a sensor that has a usable id."""
+    if len(loc) < 3 or loc[0] != "sensors" or not isinstance(loc[1], int) or loc[2] == "id":
+        return ""
+    try:
+        sid = data["sensors"][loc[1]]["id"]
+    except (KeyError, IndexError, TypeError):
+        return ""
+    return f" (sensor {sid!r})" if isinstance(sid, str) and sid else ""
 
 
 def _loc(parts) -> str:
@@ -318,7 +336,8 @@ def _message(err: dict) -> str:
     if kind in ("model_type", "dict_type", "model_attributes_type"):
         return f"must be a table (got {_fmt(got)})"
     if kind == "too_short":
-        return f"needs at least {ctx.get('min_length')} items (got {ctx.get('actual_length')})"
+        n = ctx.get("min_length")
+        return f"needs at least {n} item{'s' if n != 1 else ''} (got {ctx.get('actual_length')})"
     if kind == "too_long":
         return f"takes at most {ctx.get('max_length')} items (got {ctx.get('actual_length')})"
     if kind == "string_too_short":

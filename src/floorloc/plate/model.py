@@ -174,10 +174,10 @@ class PlateModel:
         """Sensor readings (S,) [N or Pa] for displacements d (n_dofs,)."""
         return self.sensor_functionals.T @ d
 
-    def reactions(self, d: np.ndarray, f: np.ndarray) -> np.ndarray:
-        """Force each constraint and spring exerts on the plate, per DOF (n_dofs,): f - K_plate d.
+    def support_loads(self, d: np.ndarray, f: np.ndarray) -> np.ndarray:
+        """What the constraints and springs carry, per DOF (n_dofs,), positive pressing down: f - K_plate d.
 
-        Summed over w DOFs this balances the applied load (statics).
+        Zero at free DOFs without springs; summed over the w DOFs it equals the applied load (statics).
         """
         return np.asarray(f) - self.plate_stiffness @ d
 

@@ -1,0 +1,41 @@
+"""Shared fixtures: every test gets its own influence-field cache directory."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from floorloc.config import parse_config
+
+ROOT = Path(__file__).resolve().parents[1]
+EXAMPLES = ROOT / "examples"
+POISSON = 0.3
+THICKNESS = 0.01
+#: Young's modulus that makes D = 1 N m for the unit plates of REFERENCE.md.
+UNIT_E = 12 * (1 - POISSON**2) / THICKNESS**3
+
+
+@pytest.fixture(autouse=True)
+def _cache_dir(tmp_path, monkeypatch):
+    monkeypatch.setenv("FLOORLOC_CACHE_DIR", str(tmp_path / "cache"))
+
+
+def unit_plate(n: int, edges="simply_supported", supports=(), sensors=None, size=(1.0, 1.0), poisson=POISSON):
+    """A plate with D = 1 meshed n elements across its shorter side, as a validated config."""
+    e = 12 * (1 - poisson**2) / THICKNESS**3
+    return parse_config(
+        {
+            "plate": {
+                "size": list(size),
+                "thickness": THICKNESS,
+                "youngs_modulus": e,
+                "poisson_ratio": poisson,
+                "element_size": min(size) / n,
+                "edges": edges,
+            },
+            "supports": [{"position": list(p), "stiffness": "rigid"} for p in supports],
+            "sensors": sensors
+            or [{"id": "c", "kind": "stress", "component": "xx", "position": [size[0] / 2, size[1] / 2], "noise_std": 1.0}],
+        }
+    )
