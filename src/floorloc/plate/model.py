@@ -36,15 +36,20 @@ _EDGE_DOFS = {
 _CLAMPED = (W, THETA_X, THETA_Y)
 
 
-def factorize(k: sp.spmatrix):
+def factorize(k: sp.spmatrix, ordered: bool = True):
     """Sparse LU of a symmetric positive definite matrix, tuned for plate stiffness matrices.
 
-    The symmetric ordering is ~5x faster than SuperLU's default on these
-    matrices (REFERENCE.md section 2).  Singular -> MechanismError.
+    ordered: k's rows are already in a fill-reducing order (the mesh's nested
+    dissection), so SuperLU keeps them; otherwise it orders by minimum degree
+    on A^T + A, ~5x faster than its default (REFERENCE.md section 2).
+    Symmetric mode with no pivoting is safe for SPD matrices.  Singular -> MechanismError.
     """
     try:
         return spla.splu(
-            sp.csc_matrix(k), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True}
+            sp.csc_matrix(k),
+            permc_spec="NATURAL" if ordered else "MMD_AT_PLUS_A",
+            diag_pivot_thresh=0.0,
+            options={"SymmetricMode": True},
         )
     except RuntimeError as exc:  # SuperLU: "Factor is exactly singular"
         raise MechanismError(f"plate: stiffness matrix is singular, the plate is not held ({exc})") from None
@@ -92,7 +97,10 @@ class PlateModel:
             if s.kind == "load_cell":
                 springs[3 * node + W] += s.stiffness
         self.constrained = constrained
-        self.free = np.flatnonzero(~constrained)
+        # Free DOFs in nested-dissection order: the order the factorization wants.
+        nodes = self.mesh.nested_dissection()
+        dofs = (3 * nodes[:, None] + np.arange(3)).ravel()
+        self.free = dofs[~constrained[dofs]]
         self.plate_stiffness = self._assemble()
         self.stiffness = (self.plate_stiffness + sp.diags(springs)).tocsc()
         self.sensor_functionals = self._sensor_functionals()
@@ -132,7 +140,7 @@ class PlateModel:
 
     @cached_property
     def factor(self):
-        """SuperLU factorization of the reduced stiffness K_ff (free DOFs)."""
+        """SuperLU factorization of the reduced stiffness K_ff (free DOFs, in ``self.free`` order)."""
         k_ff = self.stiffness[self.free][:, self.free]
         return factorize(k_ff)
 
