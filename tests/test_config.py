@@ -40,7 +40,10 @@ def test_config_is_frozen():
     [
         (lambda d: d["sensors"][3].update(stiffness=-2), "sensors[3].stiffness: must be > 0 (got -2) (sensor 's4')"),
         (lambda d: d["plate"].update(colour="red"), "plate.colour: unknown key (got 'red')"),
-        (lambda d: d.update(motion={}), "motion: unknown key (got {...})"),
+        (lambda d: d.update(odometry={}), "odometry: unknown key (got {...})"),
+        (lambda d: d["motion"].pop("yaw_rate_noise"), "motion.yaw_rate_noise: missing required key"),
+        (lambda d: d.update(filter={"resampling": "magic"}),
+         "filter.resampling: must be 'systematic', 'stratified', 'residual' or 'multinomial' (got 'magic')"),
         (lambda d: d["plate"].pop("thickness"), "plate.thickness: missing required key"),
         (lambda d: d["plate"].update(thickness="thick"), "plate.thickness: must be a number (got 'thick')"),
         (lambda d: d["plate"].update(thickness=float("nan")), "plate.thickness: must be a finite number (got nan)"),

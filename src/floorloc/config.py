@@ -101,6 +101,25 @@ class Robot(_Frozen):
     center_of_mass: Point = Field(description="in the body frame [m]")
 
 
+class Motion(_Frozen):
+    """How the robot's true motion departs from its commands (paper eqs 18-20)."""
+
+    velocity_noise: float = Field(gt=0, description="std of eta_x and eta_y [m/s]")
+    yaw_rate_noise: float = Field(gt=0, description="std of eta_theta [rad/s]")
+
+
+RESAMPLING_SCHEMES = ("systematic", "stratified", "residual", "multinomial")
+
+
+class Filter(_Frozen):
+    """Particle filter settings; every one can be overridden on the command line."""
+
+    particles: int = Field(default=2000, gt=0)
+    resampling: Literal["systematic", "stratified", "residual", "multinomial"] = "systematic"
+    resample_threshold: float = Field(default=0.5, gt=0, le=1, description="resample when ESS < this * N")
+    recovery: bool = True
+
+
 class FloorConfig(_Frozen):
     """A floor: the plate, what holds it, what measures it, and the robot that drives on it."""
 
@@ -109,6 +128,8 @@ class FloorConfig(_Frozen):
     supports: tuple[Support, ...] = ()
     sensors: tuple[Sensor, ...] = Field(min_length=1)
     robot: Robot | None = None
+    motion: Motion | None = None
+    filter: Filter = Filter()
 
     @property
     def sensor_ids(self) -> list[str]:
