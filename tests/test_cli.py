@@ -88,8 +88,11 @@ def test_no_traceback_from_the_console_script(tmp_path):
     assert res.stderr.strip() == f"error: {tmp_path / 'nope.toml'}: no such file"
 
 
-def test_demo_writes_the_stress_figure(tmp_path):
-    res = run("demo", "--out", str(tmp_path / "demo"))
+def test_demo_runs_every_method_and_draws_the_figures(tmp_path):
+    res = run("demo", "--out", str(tmp_path / "demo"), "--duration", "4")
     assert res.exit_code == 0, res.output
-    assert (tmp_path / "demo" / "stress.png").stat().st_size > 20_000
-    assert "load cells carry 98.0665 N of 98.0665 N" in res.stdout
+    for name in ("stress", "particles", "trajectory", "errors"):
+        assert (tmp_path / "demo" / f"{name}.png").stat().st_size > 20_000
+    for method in ("pf", "pf-paper", "ekf", "dead-reckoning", "cop"):
+        assert method in res.stdout
+    assert (tmp_path / "demo" / "run" / "frames.csv").exists()

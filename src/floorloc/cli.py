@@ -158,47 +158,276 @@ def _hull(points: np.ndarray) -> np.ndarray:
     return points[np.argsort(np.arctan2(points[:, 1] - c[1], points[:, 0] - c[0]))]
 
 
+# ----------------------------------------------------------------------------- simulate
+
+
+@cli.command()
+@click.argument("config")
+@click.option("--trajectory", default="figure8", show_default=True, metavar="{line,circle,figure8,waypoints:FILE}",
+              help="The path the robot is commanded along.")
+@click.option("--duration", type=click.FloatRange(min=0, min_open=True), default=20.0, show_default=True, help="[s]")
+@click.option("--rate", type=click.FloatRange(min=0, min_open=True), default=20.0, show_default=True, help="Frame rate [Hz].")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--realistic", is_flag=True, help="HX711 behaviour: drift, quantization, spikes, unsynchronized channels.")
+@click.option("--kidnap", type=click.FloatRange(min=0, min_open=True), metavar="T",
+              help="Carry the robot 0.3 m (--kidnap-distance) elsewhere at time T [s].")
+@click.option("--kidnap-distance", type=click.FloatRange(min=0, min_open=True), default=0.3, show_default=True)
+@click.option("--out", required=True, type=click.Path(file_okay=False, path_type=Path), help="Folder for the recording.")
+def simulate(config, trajectory, duration, rate, seed, realistic, kidnap, kidnap_distance, out):
+    """Simulate a run on the floor in CONFIG: writes frames.csv, groundtruth.tum and controls.csv in OUT."""
+    from floorloc.sim import simulate as run_sim
+    from floorloc.sim import write_run
+
+    cfg = load_config(config)
+    kind, waypoints = _trajectory(trajectory)
+    run = run_sim(Floor(cfg), kind, duration, rate, rng=np.random.default_rng(seed), realistic=realistic,
+                  kidnap_time=kidnap, kidnap_distance=kidnap_distance, waypoints=waypoints)
+    write_run(run, out)
+    click.echo(f"{len(run.t)} frames of a {kind} run written to {out}/ (frames.csv, groundtruth.tum, controls.csv)")
+
+
+def _trajectory(text: str):
+    if text.startswith("waypoints:"):
+        path = text.split(":", 1)[1]
+        if not path:
+            raise click.BadParameter("waypoints:FILE needs a file", param_hint="--trajectory")
+        return "waypoints", path
+    if text not in ("line", "circle", "figure8"):
+        raise click.BadParameter(f"{text!r}: expected line, circle, figure8 or waypoints:FILE", param_hint="--trajectory")
+    return text, None
+
+
 # ----------------------------------------------------------------------------- demo
+
+DEMO_METHODS = ("pf", "pf-paper", "ekf", "dead-reckoning", "cop")
 
 
 @cli.command()
 @click.option("--config", default=None, help="Floor TOML (default: the embedded paper simulation).")
+@click.option("--trajectory", default="figure8", show_default=True)
+@click.option("--duration", type=click.FloatRange(min=0, min_open=True), default=20.0, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("floorloc-demo"),
-              show_default=True, help="Folder for the figures.")
-def demo(config, out):
-    """The paper's simulated floor: readings, statics, the stress field (Fig. 3) and the evaluator's speed."""
+              show_default=True, help="Folder for the recording and the figures.")
+def demo(config, trajectory, duration, seed, out):
+    """The paper's experiment: simulate, localize with every method, compare, and draw Figs. 3-6."""
+    from floorloc import plots
+    from floorloc.localization import localize as run_localize
+    from floorloc.sim import simulate as run_sim
+    from floorloc.sim import write_run
+
     cfg = _load(config)
     fl = Floor(cfg)
     console = Console()
-    lx, ly = cfg.plate.size
-    pose = (lx / 2, ly / 2, 0.0)
-    points, forces, d, readings = floor_readings(fl, [], pose)
-    console.print(_readings_table(cfg, readings, f"{cfg.name}: robot at ({pose[0]:g}, {pose[1]:g}, 0)"))
-    cells = np.array([s.kind == "load_cell" for s in cfg.sensors])
-    pos = np.array([s.position for s in cfg.sensors])[cells]
-    cop = readings[cells] @ pos / readings[cells].sum()
-    console.print(
-        f"statics: load cells carry {readings[cells].sum():.9g} N of {forces.sum():.9g} N; "
-        f"centre of pressure ({cop[0]:.6f}, {cop[1]:.6f}) m"
-    )
-
-    t0 = time.perf_counter()
-    field = fl.field
-    console.print(f"influence field ready in {time.perf_counter() - t0:.3f} s "
-                  f"({field.coeffs.shape[0]} elements, {field.n_sensors} sensors)")
-    rng = np.random.default_rng(0)
-    margin = np.abs(fl.robot.wheels).max() * 1.5
-    m = 200_000
-    poses = np.column_stack([rng.uniform(margin, lx - margin, m), rng.uniform(margin, ly - margin, m),
-                             rng.uniform(-np.pi, np.pi, m)])
-    fl.pose_readings(poses[:10])  # compile
-    t0 = time.perf_counter()
-    fl.pose_readings(poses)
-    rate = m / (time.perf_counter() - t0)
-    exact = np.abs(fl.pose_readings(np.array([pose]))[0] - readings).max() / np.abs(readings).max()
-    console.print(f"batch evaluator: {rate:,.0f} poses/s on one core; agrees with the FEM solve to {exact:.1e}")
-
+    kind, waypoints = _trajectory(trajectory)
+    run = run_sim(fl, kind, duration, rng=np.random.default_rng(seed), waypoints=waypoints)
     out.mkdir(parents=True, exist_ok=True)
-    path = out / "stress.png"
-    _write_plot(fl, d, points, forces, readings, path, pose)
-    console.print(f"stress field (the paper's Fig. 3) written to {path}")
+    write_run(run, out / "run")
+    console.print(f"[bold]{cfg.name or 'floor'}[/]: simulated {duration:g} s of a {kind} at "
+                  f"{1 / np.median(np.diff(run.t)):.0f} Hz, seed {seed} -> {out / 'run'}/")
+
+    snapshot_frames = (0, 1, 3, 10, 40)
+    results, summaries = {}, {}
+    with _progress(len(run.t) * len(DEMO_METHODS), "localizing") as bar:
+        task = bar.add_task("demo", total=len(run.t) * len(DEMO_METHODS))
+        for method in DEMO_METHODS:
+            traj = run_localize(fl, run.t, run.readings, run.controls, method=method, seed=seed,
+                                snapshot_frames=snapshot_frames if method.startswith("pf") else (),
+                                progress=lambda k: bar.advance(task))
+            results[method] = traj
+            summaries[method] = evaluation_summary(run.t, run.truth, traj.t, traj.poses, cfg, run.t, run.controls)
+
+    table = Table(title="Localization on the same run (truth simulated; mm, degrees, s)", title_justify="left")
+    for col in ("method", "RMSE", "median", "max", "heading", "conv. [s]", "RMSE conv.", "/PCRB"):
+        table.add_column(col, justify="left" if col == "method" else "right", no_wrap=True)
+    for method, s in summaries.items():
+        table.add_row(
+            method, _mm(s["position_rmse"]), _mm(s["position_median"]), _mm(s["position_max"]),
+            f"{np.rad2deg(s['heading_rmse']):.3g}",
+            "never" if s["time_to_converge"] is None else f"{s['time_to_converge']:.2f}",
+            _mm(s.get("position_rmse_converged")),
+            "-" if s.get("rmse_over_pcrb") is None else f"{s['rmse_over_pcrb']:.2f}",
+        )
+    console.print(table)
+    bound = summaries["pf"].get("pcrb_position_rms")
+    if bound is not None:
+        console.print(f"posterior Cramér-Rao bound on position (RMS over the run): {_mm(bound)} mm")
+
+    from floorloc import evaluation as ev
+
+    pose = tuple(run.truth[len(run.t) // 2])
+    points, forces, d, readings = floor_readings(fl, [], pose)
+    _write_plot(fl, d, points, forces, readings, out / "stress.png", pose)
+    plots.particle_clouds_figure(cfg, run.t, run.truth, {
+        "pf-paper": (results["pf-paper"].snapshots, results["pf-paper"].poses, None),
+        "pf (zoom +-2 cm)": (results["pf"].snapshots, results["pf"].poses, 0.02),
+    }, out / "particles.png")
+    plots.trajectory_figure(cfg, run.truth, {m: r.poses for m, r in results.items() if m != "dead-reckoning"} |
+                            {"dead-reckoning": results["dead-reckoning"].poses}, out / "trajectory.png")
+    errors = {m: ev.position_errors(run.truth, r.poses) for m, r in results.items()}
+    pbound = ev.position_bound(ev.pcrb(fl, run.truth, run.controls, np.diff(run.t, prepend=run.t[0] - np.median(np.diff(run.t))),
+                                       cfg.motion.velocity_noise, cfg.motion.yaw_rate_noise))
+    plots.error_figure(run.t, errors, out / "errors.png", bound=pbound)
+    console.print(f"figures: {out / 'stress.png'} (Fig. 3), {out / 'particles.png'} (Fig. 4), "
+                  f"{out / 'trajectory.png'} (Fig. 5), {out / 'errors.png'} (Fig. 6)")
+
+
+def _mm(value) -> str:
+    return "-" if value is None else f"{value * 1e3:.3g}"
+
+
+# ----------------------------------------------------------------------------- localize
+
+
+def _options(particles=None, resampling=None, resample_threshold=None, recovery=None, top_k=None,
+             initial_pose=None, velocity_noise=None, yaw_rate_noise=None):
+    from floorloc.localization import Options
+
+    return Options(particles=particles, resampling=resampling, resample_threshold=resample_threshold,
+                   recovery=recovery, top_k=top_k, initial_pose=initial_pose, velocity_noise=velocity_noise,
+                   yaw_rate_noise=yaw_rate_noise)
+
+
+def _progress(total: int, label: str):
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    return Progress(TextColumn(label), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+                    console=Console(stderr=True), transient=True)
+
+
+@cli.command()
+@click.argument("config")
+@click.argument("frames")
+@click.option("--controls", help="controls.csv with the commanded t,v,omega; without it the no-controls motion model.")
+@click.option("--method", type=click.Choice(["pf", "pf-paper", "ekf", "dead-reckoning", "cop"]), default="pf",
+              show_default=True)
+@click.option("--particles", type=click.IntRange(min=2), help="Particle count (default: the config's [filter]).")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the filter's random generator.")
+@click.option("--resampling", type=click.Choice(["systematic", "stratified", "residual", "multinomial"]))
+@click.option("--resample-threshold", type=click.FloatRange(0, 1, min_open=True), help="Resample when ESS < this x N.")
+@click.option("--recovery/--no-recovery", default=None, help="pf: relocalize when lost (default: the config's).")
+@click.option("--top-k", type=click.IntRange(min=1), help="Use only the k largest readings of each frame (the paper: 4).")
+@click.option("--initial-pose", callback=_triple("--initial-pose", "X,Y,THETA"), metavar="X,Y,THETA",
+              help="Start pose for ekf, dead-reckoning and cop (default: from the first frame).")
+@click.option("--velocity-noise", type=click.FloatRange(min=0, min_open=True), help="Override [motion] [m/s].")
+@click.option("--yaw-rate-noise", type=click.FloatRange(min=0, min_open=True), help="Override [motion] [rad/s].")
+@click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=Path), help="Estimated trajectory (TUM).")
+def localize(config, frames, controls, method, particles, seed, resampling, resample_threshold, recovery, top_k,
+             initial_pose, velocity_noise, yaw_rate_noise, out):
+    """Localize the robot over a recording FRAMES (frames.csv) of the floor in CONFIG; write its poses as TUM."""
+    from floorloc.io.recordings import read_controls, read_frames, write_tum
+    from floorloc.localization import controls_for_frames
+    from floorloc.localization import localize as run_localize
+
+    cfg = load_config(config)
+    rec = read_frames(frames, sensor_ids=cfg.sensor_ids)
+    u = None
+    if controls:
+        t_u, u_rows = read_controls(controls)
+        u = controls_for_frames(rec.t, t_u, u_rows)
+    opts = _options(particles, resampling, resample_threshold, recovery, top_k, initial_pose, velocity_noise,
+                    yaw_rate_noise)
+    fl = Floor(cfg)
+    t0 = time.perf_counter()
+    with _progress(len(rec.t), f"{method}") as bar:
+        task = bar.add_task(method, total=len(rec.t))
+        traj = run_localize(fl, rec.t, rec.readings, u, method=method, seed=seed, options=opts,
+                            progress=lambda k: bar.advance(task))
+    elapsed = time.perf_counter() - t0
+    write_tum(out, traj.t, traj.poses, header_comment=f"floorloc {__version__} localize --method {method} --seed {seed}")
+    click.echo(f"{method}: {len(traj.t)} frames in {elapsed:.2f} s ({1e3 * elapsed / max(1, len(traj.t)):.2f} ms/frame), "
+               f"{int(traj.relocalized.sum())} relocalizations; poses written to {out}")
+
+
+# ----------------------------------------------------------------------------- evaluate
+
+
+def evaluation_summary(t_gt, gt, t_est, est, cfg: FloorConfig | None = None, t_u=None, u_rows=None, max_dt=0.01,
+                       offset=0.0) -> dict:
+    """The error summary of an estimate, with the PCRB and RMSE / PCRB when a config and controls are given."""
+    from floorloc import evaluation as ev
+    from floorloc.localization import controls_for_frames
+
+    i_ref, i_est = ev.associate(t_gt, t_est, max_dt=max_dt, offset=offset)
+    t = t_gt[i_ref]
+    pos, head = ev.position_errors(gt[i_ref], est[i_est]), ev.heading_errors(gt[i_ref], est[i_est])
+    summary = ev.summarize(t, pos, head, motion_start=float(t_gt[0]))
+    if cfg is not None and t_u is not None:
+        if cfg.motion is None:
+            raise FloorlocError(f"--config: no [motion] section, which the PCRB needs")
+        u = controls_for_frames(t_gt, t_u, u_rows)
+        dt = np.diff(t_gt, prepend=t_gt[0] - np.median(np.diff(t_gt)))
+        bound = ev.position_bound(ev.pcrb(Floor(cfg), gt, u, dt, cfg.motion.velocity_noise, cfg.motion.yaw_rate_noise))
+        summary["pcrb_position_rms"] = float(np.sqrt(np.mean(bound**2)))
+        if summary.get("converged_at") is not None:
+            mask = t >= summary["converged_at"]
+            summary["rmse_over_pcrb"] = float(ev.rmse_over_pcrb(pos, bound[i_ref], mask))
+            summary["pcrb_position_rms_converged"] = float(np.sqrt(np.mean(bound[i_ref][mask] ** 2)))
+    return summary
+
+
+@cli.command()
+@click.option("--gt", "gt_path", required=True, help="Ground-truth trajectory (TUM).")
+@click.option("--est", "est_path", required=True, help="Estimated trajectory (TUM).")
+@click.option("--config", help="Floor config: with --controls, adds the posterior Cramér-Rao bound.")
+@click.option("--controls", help="controls.csv of the run (for the PCRB).")
+@click.option("--max-dt", type=float, default=0.01, show_default=True, help="Largest timestamp gap to match [s].")
+@click.option("--offset", type=float, default=0.0, show_default=True, help="Added to the estimate's timestamps [s].")
+@click.option("--json", "as_json", is_flag=True)
+def evaluate(gt_path, est_path, config, controls, max_dt, offset, as_json):
+    """Errors of an estimated trajectory against the ground truth: RMSE, mean, median, max, heading, convergence."""
+    from floorloc.io.recordings import read_controls, read_tum
+
+    if (config is None) != (controls is None):
+        raise click.UsageError("the PCRB needs both --config and --controls")
+    t_gt, gt = read_tum(gt_path)
+    t_est, est = read_tum(est_path)
+    cfg = load_config(config) if config else None
+    t_u, u_rows = read_controls(controls) if controls else (None, None)
+    summary = evaluation_summary(t_gt, gt, t_est, est, cfg, t_u, u_rows, max_dt, offset)
+    if as_json:
+        click.echo(json.dumps(summary))
+        return
+    table = Table(title=f"{est_path} against {gt_path}", title_justify="left")
+    table.add_column("figure")
+    table.add_column("value", justify="right")
+    for key, value in summary.items():
+        table.add_row(key, _fmt_value(key, value))
+    Console().print(table)
+
+
+def _fmt_value(key: str, value) -> str:
+    if value is None:
+        return "never"
+    if isinstance(value, float) and ("position" in key or key.startswith("pcrb")):
+        return f"{value * 1e3:.4g} mm"
+    if isinstance(value, float) and "heading" in key:
+        return f"{np.rad2deg(value):.4g}°"
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return str(value)
+
+
+# ----------------------------------------------------------------------------- bench
+
+
+@cli.command()
+@click.argument("config", required=False)
+@click.option("--particles", type=click.IntRange(min=2), default=10_000, show_default=True)
+@click.option("--json", "as_json", is_flag=True)
+def bench(config, particles, as_json):
+    """Speed on this machine and floor: evaluator poses/s against the per-pose FEM solve, and the filter's ms/step."""
+    from floorloc.speed import measure
+
+    cfg = _load(config)
+    r = measure(Floor(cfg), particles=particles)
+    if as_json:
+        keys = ("influence_poses_per_s", "fem_poses_per_s", "speedup", "particles", "filter_ms_per_step")
+        click.echo(json.dumps({k: r[k] for k in keys}))
+        return
+    console = Console()
+    console.print(f"{cfg.name or config}: {r['elements']} elements, {r['sensors']} sensors, {r['wheels']} wheels")
+    console.print(f"influence-field evaluator: {r['influence_poses_per_s']:>14,.0f} poses/s")
+    console.print(f"per-pose FEM solve:        {r['fem_poses_per_s']:>14,.0f} poses/s  (speedup {r['speedup']:,.0f}x)")
+    console.print(f"particle filter, {particles:,} particles: {r['filter_ms_per_step']:.2f} ms/step "
+                  f"({r['particle_steps_per_s']:,.0f} particle-steps/s, {1e3 / r['filter_ms_per_step']:.0f} Hz max)")

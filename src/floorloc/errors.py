@@ -30,3 +30,7 @@ class MechanismError(FloorlocError):
 
 class OffPlateError(FloorlocError):
     """A load or a wheel lies outside the plate."""
+
+
+class RecordingError(FloorlocError):
+    """A recording file that cannot be read or written; the message is one line naming the file."""

@@ -75,13 +75,87 @@ def stress_field_figure(
         handles.append(plt.Line2D([], [], ls="", marker="s", mfc="black", mec="white", label="support"))
     ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.09), ncol=len(handles), fontsize=8, frameon=False)
     fig.tight_layout()
+    return _save(fig, path)
+
+
+def _plate_axes(ax, cfg, title):
+    lx, ly = cfg.plate.size
+    ax.add_patch(plt.Rectangle((0, 0), lx, ly, fill=False, color="0.5", lw=1))
+    cells = np.array([s.position for s in cfg.sensors])
+    ax.plot(cells[:, 0], cells[:, 1], "^", ms=7, mfc="white", mec="black", ls="")
+    ax.set_xlim(-0.02 * lx, 1.02 * lx)
+    ax.set_ylim(-0.02 * ly, 1.02 * ly)
+    ax.set_aspect("equal")
+    ax.set_title(title, fontsize=9)
+
+
+def _save(fig, path) -> Path:
+    """Write beside the target, then rename: a failed write leaves no partial PNG."""
     path = Path(path)
-    # Write beside the target, then rename: a failed write leaves no partial PNG.
     tmp = path.with_name(f".{path.name}.tmp.png")
     try:
-        fig.savefig(tmp, dpi=120)
+        fig.savefig(tmp, dpi=110)
         tmp.replace(path)
     finally:
         plt.close(fig)
         tmp.unlink(missing_ok=True)
     return path
+
+
+def particle_clouds_figure(cfg, t, truth, rows: dict, path) -> Path:
+    """The paper's Fig. 4: particles and estimate at several iterations, one row per filter.
+
+    rows: label -> (snapshots {frame: (N, D)}, estimates (T, 3), zoom [m] or None); with a zoom the
+    panel shows +-zoom around the truth instead of the whole plate.
+    """
+    frames = sorted({k for snaps, _, _ in rows.values() for k in snaps})
+    fig, axes = plt.subplots(len(rows), len(frames), figsize=(3.0 * len(frames), 3.3 * len(rows)), squeeze=False)
+    for r, (label, (snaps, est, zoom)) in enumerate(rows.items()):
+        for c, k in enumerate(frames):
+            ax = axes[r, c]
+            distinct = len(np.unique(snaps[k][:, :3], axis=0)) if k in snaps else 0
+            _plate_axes(ax, cfg, f"{label}: iteration {k}\n(t = {t[k]:.2f} s, {distinct} distinct shown)")
+            if k in snaps:
+                p = snaps[k]
+                ax.plot(p[:, 0], p[:, 1], "o", ms=2.5, color="tab:blue", alpha=0.3, mew=0)
+            ax.quiver(truth[k, 0], truth[k, 1], np.cos(truth[k, 2]), np.sin(truth[k, 2]), color="green",
+                      scale=12 if zoom is None else 6, width=0.01, label="truth")
+            ax.plot(est[k, 0], est[k, 1], "x", color="red", ms=8, mew=2, label="estimate")
+            if zoom is not None:
+                ax.set_xlim(truth[k, 0] - zoom, truth[k, 0] + zoom)
+                ax.set_ylim(truth[k, 1] - zoom, truth[k, 1] + zoom)
+                ax.tick_params(labelsize=6)
+    axes[0, 0].legend(loc="upper left", fontsize=7)
+    fig.suptitle("Particle clouds converging over the iterations (the paper's Fig. 4)")
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def trajectory_figure(cfg, truth, estimates: dict, path) -> Path:
+    """The paper's Fig. 5: true against estimated trajectory; estimates: method -> (T, 3)."""
+    fig, ax = plt.subplots(figsize=(6.4, 6.0))
+    _plate_axes(ax, cfg, "True and estimated trajectory (the paper's Fig. 5)")
+    ax.plot(truth[:, 0], truth[:, 1], "-", color="black", lw=2.5, label="truth")
+    for name, est in estimates.items():
+        ax.plot(est[:, 0], est[:, 1], "-", lw=1, label=name)
+    ax.legend(fontsize=8, loc="upper right")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def error_figure(t, errors: dict, path, bound=None) -> Path:
+    """The paper's Fig. 6: position error over time per method [m -> mm, log scale]; bound (T,) the PCRB."""
+    fig, ax = plt.subplots(figsize=(7.5, 4.2))
+    for name, err in errors.items():
+        ax.semilogy(t, np.maximum(err, 1e-6) * 1e3, lw=1, label=name)
+    if bound is not None:
+        ax.semilogy(t, bound * 1e3, "k--", lw=1, label="PCRB (position)")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("position error [mm]")
+    ax.set_title("Position error of each method (the paper's Fig. 6)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8, ncol=3)
+    fig.tight_layout()
+    return _save(fig, path)

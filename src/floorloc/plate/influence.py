@@ -108,6 +108,41 @@ class InfluenceField:
         )
         return out
 
+    def pose_log_likelihood(
+        self, poses: np.ndarray, wheels: np.ndarray, loads: np.ndarray, z: np.ndarray, inv_var: np.ndarray,
+        outlier_prob: float = 0.0, outlier_scale: float = 1000.0, out: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """Log-likelihood of measured readings for a robot at each pose (paper eq 21), up to a constant.
+
+        poses (M, 3); wheels (n, 2); loads (n,); z (S,) measured [N or Pa];
+        inv_var (S,) 1 / sigma^2 per sensor (0 leaves a sensor out) -> (M,);
+        -inf where a wheel is off the plate.  With outlier_prob = 0 it is the
+        Gaussian ``-0.5 sum_s q_s``, q_s = (z_s - h_s)^2 inv_var_s.  With
+        outlier_prob = eps > 0 each sensor is a max-mixture of that Gaussian
+        and one ``outlier_scale`` = c times broader:
+        ``sum_s max(log(1 - eps) - q_s / 2, log(eps / c) - q_s / (2 c^2))``,
+        within log 2 of the true mixture and free of exp/log in the kernel,
+        so a spiking channel costs a particle a bounded penalty, not its life.
+        Fused with the evaluator, so no (M, S) array is formed.
+        """
+        poses = np.ascontiguousarray(poses, dtype=float).reshape(-1, 3)
+        if out is None:
+            out = np.empty(poses.shape[0])
+        _pose_log_likelihood(
+            poses,
+            np.ascontiguousarray(wheels, dtype=float).reshape(-1, 2),
+            np.ascontiguousarray(loads, dtype=float).ravel(),
+            self._grid,
+            self.coeffs,
+            np.ascontiguousarray(z, dtype=float).ravel(),
+            np.ascontiguousarray(inv_var, dtype=float).ravel(),
+            np.log1p(-outlier_prob),
+            np.log(outlier_prob / outlier_scale) if outlier_prob > 0 else -np.inf,
+            1.0 / outlier_scale**2,
+            out,
+        )
+        return out
+
     # ------------------------------------------------------------------ storage
 
     def save(self, path: str | Path) -> None:
@@ -275,3 +310,24 @@ def _point_readings(points, loads, grid, coeffs, out):
         if not inside:
             for k in range(n_sensors):
                 out[m, k] = np.nan
+
+
+@numba.njit(cache=True, fastmath=_FAST)
+def _pose_log_likelihood(poses, wheels, loads, grid, coeffs, z, inv_var, log_inlier, log_outlier, outlier_inv_c2, out):
+    n_sensors = coeffs.shape[2]
+    row = np.empty((1, n_sensors))
+    for m in range(poses.shape[0]):
+        for k in range(n_sensors):
+            row[0, k] = 0.0
+        cos, sin = np.cos(poses[m, 2]), np.sin(poses[m, 2])
+        inside = True
+        for w in range(wheels.shape[0]):
+            x = poses[m, 0] + cos * wheels[w, 0] - sin * wheels[w, 1]
+            y = poses[m, 1] + sin * wheels[w, 0] + cos * wheels[w, 1]
+            inside &= _add_point_load(x, y, loads[w], grid, coeffs, row, 0)
+        acc = 0.0
+        for k in range(n_sensors):
+            r = z[k] - row[0, k]
+            q = r * r * inv_var[k]
+            acc += max(log_inlier - 0.5 * q, log_outlier - 0.5 * q * outlier_inv_c2)
+        out[m] = acc if inside else -np.inf

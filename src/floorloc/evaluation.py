@@ -1,0 +1,525 @@
+"""Scoring estimates against ground truth, and the best any estimator could do.
+
+Four parts, all pure functions over arrays (numpy and scipy only, no plotting):
+
+* **Matching** estimates to ground truth by timestamp (``associate``), as evo does.
+* **Errors** per matched pose: position ||t_est - t_ref|| [m] (evo's APE) and heading
+  est - ref wrapped to (-pi, pi] [rad], so 359 deg against 1 deg is 2 deg.
+* **Summaries** of an error series (``summarize``): RMSE / mean / median / max, the time
+  to first converge and the same figures after convergence, as plain floats for JSON.
+* **The posterior Cramer-Rao bound** (``pcrb``) of Tichavsky, Muravchik & Nehorai (1998)
+  for the paper's motion model (eqs 18-20) and the floor as the measurement model: a lower
+  bound on the mean-square error of any estimator of the pose, step by step.
+
+``comparison_table`` turns summaries of several methods into rows for the CLI to print.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from floorloc.errors import FloorlocError
+
+if TYPE_CHECKING:  # the floor (numba, the plate) is only needed by pcrb's caller
+    from floorloc.floor import Floor
+
+#: evo's default largest timestamp difference of a matched pair [s].
+DEFAULT_MAX_DT = 0.01
+
+#: Central-difference steps of the measurement Jacobian: x, y [m] and theta [rad].
+#: The readings are piecewise cubic in the wheel positions, so truncation error is
+#: O(h^2) ~ 1e-12 relative; rounding ~ 1e-16 |z| / h stays ~ 1e-10 relative.
+JACOBIAN_STEP = (1e-6, 1e-6, 1e-6)
+
+# Timestamps closer than this are the same instant [s] (float noise of k * dt grids).
+_TIME_TOL = 1e-9
+
+
+# ----------------------------------------------------------------------------- matching
+
+
+def associate(
+    t_ref: np.ndarray, t_est: np.ndarray, max_dt: float = DEFAULT_MAX_DT, offset: float = 0.0
+) -> tuple[np.ndarray, np.ndarray]:
+    """Pairs of reference and estimate poses taken at the same time.
+
+    t_ref (N,), t_est (M,) [s]; max_dt [s]: the largest |t_ref - (t_est + offset)| of a pair;
+    offset [s]: a constant added to every estimate timestamp (the clock offset between the
+    two recorders) -> (i_ref (K,), i_est (K,)) int indices into the inputs, increasing in i_ref.
+
+    Each reference pose is paired with its nearest estimate in time, as in evo's
+    ``associate_trajectories``.  Unlike evo, an estimate is used at most once: when several
+    reference poses share a nearest estimate, the closest in time keeps it (the earlier on a
+    tie) and the others go unmatched.  Inputs need not be sorted.  FloorlocError when no pair
+    is within max_dt.
+    """
+    t_ref = _times(t_ref, "reference")
+    t_est = _times(t_est, "estimate")
+    if not (max_dt >= 0 and math.isfinite(max_dt)):
+        raise ValueError(f"max_dt must be a finite number >= 0 (got {max_dt!r})")
+    shifted = t_est + float(offset)
+    order = np.argsort(shifted, kind="stable")
+    s = shifted[order]
+    # The nearest estimate is one of the two around each reference time.
+    right = np.clip(np.searchsorted(s, t_ref), 0, s.size - 1)
+    left = np.clip(right - 1, 0, s.size - 1)
+    take_left = np.abs(t_ref - s[left]) <= np.abs(s[right] - t_ref)
+    nearest = np.where(take_left, left, right)
+    gap = np.abs(s[nearest] - t_ref)
+    close = np.flatnonzero(gap <= max_dt + _TIME_TOL)
+    if close.size == 0:
+        raise FloorlocError(
+            f"no estimate within {max_dt:g} s of any reference pose "
+            f"(reference {t_ref.min():.6g} to {t_ref.max():.6g} s, "
+            f"estimates {shifted.min():.6g} to {shifted.max():.6g} s after the offset of {offset:g} s)"
+        )
+    # One reference per estimate: sort by (estimate, gap, reference) and keep the first of each estimate.
+    by = np.lexsort((close, gap[close], nearest[close]))
+    cand = close[by]
+    first = np.ones(cand.size, dtype=bool)
+    first[1:] = nearest[cand[1:]] != nearest[cand[:-1]]
+    i_ref = np.sort(cand[first])
+    return i_ref, order[nearest[i_ref]]
+
+
+def _times(t, what: str) -> np.ndarray:
+    t = np.asarray(t, dtype=float)
+    if t.ndim != 1:
+        raise ValueError(f"{what} timestamps must be one-dimensional (got shape {t.shape})")
+    if t.size == 0:
+        raise FloorlocError(f"no {what} poses")
+    if not np.isfinite(t).all():
+        raise FloorlocError(f"{what} timestamps: {int((~np.isfinite(t)).sum())} are not finite numbers")
+    return t
+
+
+# ----------------------------------------------------------------------------- errors
+
+
+def wrap_angle(a: np.ndarray) -> np.ndarray:
+    """Angles [rad] -> the same angles in (-pi, pi] (pi stays pi, -pi becomes pi)."""
+    a = np.asarray(a, dtype=float)
+    return np.pi - np.mod(np.pi - a, 2 * np.pi)
+
+
+def position_errors(ref: np.ndarray, est: np.ndarray) -> np.ndarray:
+    """||t_est - t_ref|| per pose (evo's APE on the translation).
+
+    ref, est (K, 2) or (K, 3) poses (x, y[, theta]) [m, m, rad]; only x, y are used -> (K,) [m].
+    """
+    ref, est = _paired(ref, est)
+    return np.hypot(est[:, 0] - ref[:, 0], est[:, 1] - ref[:, 1])
+
+
+def heading_errors(ref: np.ndarray, est: np.ndarray) -> np.ndarray:
+    """theta_est - theta_ref wrapped to (-pi, pi]: ref, est (K, 3) poses -> (K,) [rad]."""
+    ref, est = _paired(ref, est)
+    if ref.shape[1] < 3:
+        raise ValueError("heading errors need poses (K, 3) [m, m, rad]")
+    return wrap_angle(est[:, 2] - ref[:, 2])
+
+
+def _paired(ref, est) -> tuple[np.ndarray, np.ndarray]:
+    ref, est = np.atleast_2d(np.asarray(ref, dtype=float)), np.atleast_2d(np.asarray(est, dtype=float))
+    if ref.shape != est.shape or ref.shape[1] not in (2, 3):
+        raise ValueError(f"ref and est must both be (K, 2) or (K, 3) (got {ref.shape} and {est.shape})")
+    return ref, est
+
+
+# ----------------------------------------------------------------------------- summaries
+
+
+def rmse(e: np.ndarray) -> float:
+    """sqrt(mean(e^2)) of an error series (K,)."""
+    e = np.asarray(e, dtype=float)
+    return float(np.sqrt(np.mean(e * e)))
+
+
+def convergence_index(
+    t: np.ndarray, ok: np.ndarray, hold: float, start: float | None = None
+) -> int | None:
+    """The first sample from which ``ok`` holds for at least ``hold`` seconds, or None.
+
+    t (K,) increasing [s]; ok (K,) bool; hold [s]; start [s]: only samples at t >= start count
+    (default t[0]).  Sample i qualifies when ok is true at every sample with
+    t_i <= t_j <= t_i + hold and the series reaches t_i + hold (a run still converged when
+    the recording ends, but for less than ``hold``, does not count).  ``hold = 0`` is the
+    first ok sample.
+    """
+    t = np.asarray(t, dtype=float)
+    ok = np.asarray(ok, dtype=bool)
+    n = t.size
+    if n == 0:
+        return None
+    start = t[0] if start is None else float(start)
+    # next_bad[i]: the first sample j >= i that is not ok (n if none).
+    idx = np.where(ok, n, np.arange(n))
+    next_bad = np.minimum.accumulate(idx[::-1])[::-1]
+    t_next_bad = np.append(t, np.inf)[next_bad]
+    good = (
+        ok
+        & (t_next_bad > t + hold + _TIME_TOL)
+        & (t[-1] >= t + hold - _TIME_TOL)
+        & (t >= start - _TIME_TOL)
+    )
+    hits = np.flatnonzero(good)
+    return int(hits[0]) if hits.size else None
+
+
+def summarize(
+    t: np.ndarray,
+    pos_err: np.ndarray,
+    head_err: np.ndarray,
+    converge_pos: float = 0.005,
+    converge_heading: float = float(np.deg2rad(5.0)),
+    motion_start: float | None = None,
+    hold: float = 0.5,
+) -> dict:
+    """Accuracy figures of one estimate against ground truth, as plain floats (JSON-ready).
+
+    t (K,) [s] increasing: the times of the matched poses; pos_err (K,) [m]; head_err (K,)
+    [rad] (wrapped here again, so raw differences are fine).  Converged means position error
+    < converge_pos [m] **and** |heading error| < converge_heading [rad]; the estimate first
+    converges at the first sample at or after ``motion_start`` [s] (default t[0]) from which it
+    stays converged for ``hold`` [s] (0.5 s = 10 frames at 20 Hz: a particle cloud that sweeps
+    through the truth for a frame or two is not converged); see ``convergence_index``.
+
+    Returns
+      ``n``: matched poses;
+      ``position_rmse``, ``position_mean``, ``position_median``, ``position_max`` [m];
+      ``heading_rmse``, ``heading_max`` [rad] of the wrapped error (circular);
+      ``converged_at`` [s] (a time on t's clock) and ``time_to_converge`` [s] (from
+      motion_start), None if it never converges;
+      after convergence (samples at t >= converged_at; None if never):
+      ``n_converged``, ``position_rmse_converged``, ``position_max_converged`` [m],
+      ``heading_rmse_converged``, ``heading_max_converged`` [rad] and ``fraction_converged``
+      (the share of those samples within both thresholds: below 1 when it loses the robot again).
+    """
+    t = np.asarray(t, dtype=float).ravel()
+    pos = np.asarray(pos_err, dtype=float).ravel()
+    head = np.abs(wrap_angle(np.asarray(head_err, dtype=float).ravel()))
+    if not (t.size == pos.size == head.size):
+        raise ValueError(f"t, pos_err and head_err must have one length (got {t.size}, {pos.size}, {head.size})")
+    if t.size == 0:
+        raise FloorlocError("no matched poses to summarize")
+    for name, a in (("timestamps", t), ("position errors", pos), ("heading errors", head)):
+        if not np.isfinite(a).all():
+            raise FloorlocError(f"{name}: {int((~np.isfinite(a)).sum())} of {a.size} are not finite numbers")
+    if np.any(np.diff(t) < 0):
+        raise ValueError("t must be increasing")
+    start = float(t[0]) if motion_start is None else float(motion_start)
+
+    ok = (pos < converge_pos) & (head < converge_heading)
+    i = convergence_index(t, ok, hold, start)
+    out: dict = {
+        "n": int(t.size),
+        "position_rmse": rmse(pos),
+        "position_mean": float(pos.mean()),
+        "position_median": float(np.median(pos)),
+        "position_max": float(pos.max()),
+        "heading_rmse": rmse(head),
+        "heading_max": float(head.max()),
+        "converged_at": None,
+        "time_to_converge": None,
+        "n_converged": None,
+        "position_rmse_converged": None,
+        "position_max_converged": None,
+        "heading_rmse_converged": None,
+        "heading_max_converged": None,
+        "fraction_converged": None,
+    }
+    if i is not None:
+        after = slice(i, None)
+        out.update(
+            converged_at=float(t[i]),
+            time_to_converge=float(t[i] - start),
+            n_converged=int(t.size - i),
+            position_rmse_converged=rmse(pos[after]),
+            position_max_converged=float(pos[after].max()),
+            heading_rmse_converged=rmse(head[after]),
+            heading_max_converged=float(head[after].max()),
+            fraction_converged=float(ok[after].mean()),
+        )
+    return out
+
+
+def evaluate_trajectory(
+    t_ref: np.ndarray,
+    ref: np.ndarray,
+    t_est: np.ndarray,
+    est: np.ndarray,
+    max_dt: float = DEFAULT_MAX_DT,
+    offset: float = 0.0,
+    **summary_options,
+) -> dict:
+    """Match, compute the errors and summarize: what ``floorloc evaluate`` reports per method.
+
+    t_ref (N,), ref (N, 3); t_est (M,), est (M, 3) [s; m, m, rad]; max_dt, offset as in
+    ``associate``; summary_options go to ``summarize`` (motion_start is on the reference clock).
+    Returns ``summarize``'s dict plus ``n_reference`` and ``n_estimate`` (poses given).
+    """
+    ref = np.asarray(ref, dtype=float).reshape(-1, 3)
+    est = np.asarray(est, dtype=float).reshape(-1, 3)
+    t_ref, t_est = np.asarray(t_ref, dtype=float), np.asarray(t_est, dtype=float)
+    if t_ref.shape != ref.shape[:1] or t_est.shape != est.shape[:1]:
+        raise ValueError("one timestamp per pose")
+    i_ref, i_est = associate(t_ref, t_est, max_dt, offset)
+    summary = summarize(
+        t_ref[i_ref], position_errors(ref[i_ref], est[i_est]), heading_errors(ref[i_ref], est[i_est]), **summary_options
+    )
+    return {**summary, "n_reference": int(t_ref.size), "n_estimate": int(t_est.size)}
+
+
+# ----------------------------------------------------------------------------- the PCRB
+
+
+def motion_jacobians(truth: np.ndarray, controls: np.ndarray, dt) -> np.ndarray:
+    """F_k = df/dx of the paper's motion model (eqs 18-20) at the truth.
+
+    f(x, u) = (x + v cos(theta) dt, y + v sin(theta) dt, theta + omega dt), so
+    F_k = [[1, 0, -v_k sin(theta_{k-1}) dt_k], [0, 1, v_k cos(theta_{k-1}) dt_k], [0, 0, 1]].
+    truth (T, 3) [m, m, rad]; controls (T, 2) (v [m/s], omega [rad/s]), row k drives step
+    k-1 -> k; dt (T,) or a float [s] -> (T, 3, 3); row 0 (no step into it) is the identity.
+    """
+    truth, controls, dt = _trajectory(truth, controls, dt)
+    n = truth.shape[0]
+    f = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
+    theta_prev, v = truth[:-1, 2], controls[1:, 0]
+    f[1:, 0, 2] = -v * np.sin(theta_prev) * dt[1:]
+    f[1:, 1, 2] = v * np.cos(theta_prev) * dt[1:]
+    return f
+
+
+def process_noise(dt, velocity_noise: float, yaw_rate_noise: float, n: int | None = None) -> np.ndarray:
+    """Q_k = diag((sigma_v dt_k)^2, (sigma_v dt_k)^2, (sigma_omega dt_k)^2) of eqs 18-20.
+
+    dt (T,) or a float [s] (then ``n`` steps); velocity_noise sigma_v [m/s] (eta_x and eta_y, in
+    the floor frame), yaw_rate_noise sigma_omega [rad/s] -> (T, 3, 3) [m^2, m^2, rad^2].
+    """
+    dt = np.asarray(dt, dtype=float)
+    if dt.ndim == 0:
+        dt = np.full(1 if n is None else n, float(dt))
+    if velocity_noise <= 0 or yaw_rate_noise <= 0:
+        raise ValueError("velocity_noise and yaw_rate_noise must be > 0")
+    q = np.zeros((dt.size, 3, 3))
+    q[:, 0, 0] = q[:, 1, 1] = (velocity_noise * dt) ** 2
+    q[:, 2, 2] = (yaw_rate_noise * dt) ** 2
+    return q
+
+
+def measurement_jacobians(floor: "Floor", poses: np.ndarray, step=JACOBIAN_STEP) -> np.ndarray:
+    """H = dh/dx of the floor's readings by central differences, all poses in one batch.
+
+    poses (T, 3) [m, m, rad]; step (3,) [m, m, rad] -> (T, S, 3) [N/m, N/m, N/rad] (Pa for stress
+    sensors).  One ``pose_readings`` call on 7 T poses: each pose and its six neighbours
+    (the pose itself only to report a pose off the plate by name).  The readings are the
+    exact FEM field, smooth inside each element; across an element edge the ACM element's
+    normal slope jumps slightly (it is non-conforming), and a central difference astride an
+    edge returns the mean of the two one-sided slopes.
+    """
+    poses = np.asarray(poses, dtype=float).reshape(-1, 3)
+    h = np.asarray(step, dtype=float).reshape(3)
+    if not (h > 0).all():
+        raise ValueError(f"step must be > 0 (got {h})")
+    probes = np.repeat(poses[:, None, :], 7, axis=1)  # (T, 7, 3): pose, +x, -x, +y, -y, +theta, -theta
+    for d in range(3):
+        probes[:, 1 + 2 * d, d] += h[d]
+        probes[:, 2 + 2 * d, d] -= h[d]
+    z = floor.pose_readings(probes.reshape(-1, 3)).reshape(poses.shape[0], 7, -1)
+    bad = np.flatnonzero(np.isnan(z).any(axis=(1, 2)))
+    if bad.size:
+        k = int(bad[0])
+        if np.isnan(z[k, 0]).any():
+            floor.check_pose(poses[k])  # raises OffPlateError naming the wheel
+        raise FloorlocError(
+            f"truth[{k}] = ({poses[k, 0]:.6g}, {poses[k, 1]:.6g}, {poses[k, 2]:.6g}) has a wheel on the plate's edge: "
+            "no derivative of the readings there"
+        )
+    return np.stack([(z[:, 1 + 2 * d] - z[:, 2 + 2 * d]) / (2 * h[d]) for d in range(3)], axis=-1)
+
+
+def pcrb_recursion(
+    F: np.ndarray, Q: np.ndarray, H: np.ndarray, R: np.ndarray, J0: np.ndarray
+) -> np.ndarray:
+    """The recursive posterior Cramer-Rao bound for additive Gaussian noise (Tichavsky et al. 1998).
+
+    x_k = f(x_{k-1}) + w_k, w_k ~ N(0, Q_k); z_k = h(x_k) + v_k, v_k ~ N(0, R), with F_k, H_k
+    the Jacobians (here given, evaluated along the truth):
+
+        D11 = F_k^T Q_k^-1 F_k,  D12 = -F_k^T Q_k^-1 = D21^T,  D22 = Q_k^-1 + H_k^T R^-1 H_k,
+        J_k = D22 - D21 (J_{k-1} + D11)^-1 D12.
+
+    F (T, n, n); Q (T, n, n) or (n, n), positive definite; H (T, S, n); R (S, S) positive
+    definite; J0 (n, n): the information about x_0 (its measurement and any prior, positive
+    semi-definite: the recursion needs no inverse of J_{k-1}).  Row 0 of F, Q and H is unused.
+    -> P (T, n, n) = J_k^-1, the bound on the covariance of any unbiased estimator of x_k.
+    For a linear-Gaussian system this is the Kalman filter's covariance, exactly.
+    FloorlocError if some J_k is singular (the data do not fix the state at that step).
+    """
+    F = np.asarray(F, dtype=float)
+    H = np.asarray(H, dtype=float)
+    T, n = F.shape[0], F.shape[1]
+    Q = np.broadcast_to(np.asarray(Q, dtype=float), (T, n, n))
+    q_inv = np.linalg.inv(Q[1:]) if T > 1 else np.zeros((0, n, n))
+    r_inv = np.linalg.inv(np.asarray(R, dtype=float))
+    info_z = np.einsum("tsi,sr,trj->tij", H, r_inv, H)  # H^T R^-1 H per step
+    J = np.empty((T, n, n))
+    J[0] = np.asarray(J0, dtype=float)
+    for k in range(1, T):
+        qi, f = q_inv[k - 1], F[k]
+        d12 = -f.T @ qi
+        d11 = -d12 @ f
+        d22 = qi + info_z[k]
+        jk = d22 - d12.T @ np.linalg.solve(J[k - 1] + d11, d12)
+        J[k] = 0.5 * (jk + jk.T)
+    return _covariances(J)
+
+
+def _covariances(J: np.ndarray) -> np.ndarray:
+    eig = np.linalg.eigvalsh(J)
+    singular = np.flatnonzero(eig[:, 0] <= 1e-12 * np.maximum(eig[:, -1], 1e-300))
+    if singular.size:
+        k = int(singular[0])
+        raise FloorlocError(
+            f"the Fisher information is singular at step {k} (eigenvalues {eig[k].tolist()}): "
+            "the measurements and the motion do not determine the pose there"
+        )
+    P = np.linalg.inv(J)
+    return 0.5 * (P + np.swapaxes(P, 1, 2))
+
+
+def pcrb(
+    floor: "Floor",
+    truth: np.ndarray,
+    controls: np.ndarray,
+    dt,
+    velocity_noise: float,
+    yaw_rate_noise: float,
+    prior_information: np.ndarray | None = None,
+    step=JACOBIAN_STEP,
+) -> np.ndarray:
+    """The posterior Cramer-Rao bound of the pose along a true trajectory on this floor.
+
+    floor: the measurement model h (``Floor.pose_readings``) and R = diag(noise_std^2);
+    truth (T, 3) [m, m, rad]; controls (T, 2) (v [m/s], omega [rad/s]), row k drives the
+    motion from step k-1 to k (row 0 unused); dt (T,) [s] (row 0 unused) or one float;
+    velocity_noise, yaw_rate_noise: sigma_v [m/s], sigma_omega [rad/s] of eqs 18-20 (the
+    config's ``[motion]``); prior_information (3, 3): information about x_0 beyond its
+    measurement (default none); step: the Jacobian's finite-difference steps.
+    -> P (T, 3, 3) [m^2, m^2, rad^2]: E[(x_hat_k - x_k)(x_hat_k - x_k)^T] >= P_k for any
+    unbiased estimator of x_k from the measurements z_0..z_k and the controls.
+
+    Approximations: the expectations over the true state in D11, D12 and D22 are evaluated
+    at the given truth (F and H along the trajectory), the usual bound "for a given truth"
+    rather than the average over all trajectories the process could produce; H by central
+    differences of the exact FEM readings.  The filter starts uniform over the plate and the
+    heading, so J_0 is the first measurement's information H_0^T R^-1 H_0 alone (a uniform
+    prior has no Fisher information); a heading error is treated as a real number, which is
+    right once the bound is well below pi.
+    """
+    truth, controls, dt = _trajectory(truth, controls, dt)
+    F = motion_jacobians(truth, controls, dt)
+    Q = process_noise(dt, velocity_noise, yaw_rate_noise)
+    Q[0] = np.eye(3)  # unused (no step into x_0); keeps the batch inverse finite
+    H = measurement_jacobians(floor, truth, step)
+    R = np.diag(floor.noise_std.astype(float) ** 2)
+    J0 = H[0].T @ np.linalg.solve(R, H[0])
+    if prior_information is not None:
+        J0 = J0 + np.asarray(prior_information, dtype=float).reshape(3, 3)
+    return pcrb_recursion(F, Q, H, R, J0)
+
+
+def position_bound(P: np.ndarray) -> np.ndarray:
+    """sqrt(P_xx + P_yy): the bound on the RMS position error, P (T, 3, 3) -> (T,) [m]."""
+    P = np.asarray(P, dtype=float)
+    return np.sqrt(P[:, 0, 0] + P[:, 1, 1])
+
+
+def heading_bound(P: np.ndarray) -> np.ndarray:
+    """sqrt(P_thth): the bound on the RMS heading error, P (T, 3, 3) -> (T,) [rad]."""
+    return np.sqrt(np.asarray(P, dtype=float)[:, 2, 2])
+
+
+def rmse_over_pcrb(pos_err: np.ndarray, bound: np.ndarray, mask: np.ndarray | None = None) -> float:
+    """RMSE of the position error over the mask / sqrt(mean(P_xx + P_yy) over the mask).
+
+    pos_err (T,) [m] and bound (T,) = ``position_bound(P)`` [m] at the same steps; mask (T,)
+    bool (default all; e.g. the steps after convergence).  1 is the best any unbiased
+    estimator can do on average over many runs; a single run scatters around its value.
+    """
+    pos_err = np.asarray(pos_err, dtype=float).ravel()
+    bound = np.asarray(bound, dtype=float).ravel()
+    if pos_err.shape != bound.shape:
+        raise ValueError(f"pos_err and bound must have one length (got {pos_err.size} and {bound.size})")
+    m = np.ones(pos_err.size, dtype=bool) if mask is None else np.asarray(mask, dtype=bool).ravel()
+    if m.shape != pos_err.shape:
+        raise ValueError(f"mask must have the length of pos_err (got {m.size}, expected {pos_err.size})")
+    if not m.any():
+        raise FloorlocError("rmse_over_pcrb: the mask selects no steps")
+    return rmse(pos_err[m]) / float(np.sqrt(np.mean(bound[m] ** 2)))
+
+
+def _trajectory(truth, controls, dt) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    truth = np.asarray(truth, dtype=float)
+    controls = np.asarray(controls, dtype=float)
+    if truth.ndim != 2 or truth.shape[1] != 3 or truth.shape[0] == 0:
+        raise ValueError(f"truth must be (T, 3) with T >= 1 (got {truth.shape})")
+    T = truth.shape[0]
+    if controls.shape != (T, 2):
+        raise ValueError(f"controls must be (T, 2) = ({T}, 2) (got {controls.shape})")
+    dt = np.asarray(dt, dtype=float)
+    dt = np.full(T, float(dt)) if dt.ndim == 0 else dt
+    if dt.shape != (T,):
+        raise ValueError(f"dt must be a float or (T,) = ({T},) (got {dt.shape})")
+    if T > 1 and not (dt[1:] > 0).all():
+        raise ValueError("dt must be > 0 (rows 1..T-1)")
+    for name, a in (("truth", truth), ("controls", controls), ("dt", dt[1:])):
+        if not np.isfinite(a).all():
+            raise FloorlocError(f"{name}: {int((~np.isfinite(a)).sum())} values are not finite numbers")
+    return truth, controls, dt
+
+
+# ----------------------------------------------------------------------------- tables
+
+
+@dataclass(frozen=True)
+class Column:
+    """A column of the comparison table: a summary key, its header and the scale to the shown unit."""
+
+    key: str
+    header: str
+    scale: float = 1.0
+
+
+#: Position in mm, heading in degrees, times in s.
+TABLE_COLUMNS: tuple[Column, ...] = (
+    Column("position_rmse", "pos RMSE [mm]", 1e3),
+    Column("position_median", "pos median [mm]", 1e3),
+    Column("position_max", "pos max [mm]", 1e3),
+    Column("heading_rmse", "heading RMSE [deg]", 180 / math.pi),
+    Column("time_to_converge", "converged after [s]"),
+    Column("position_rmse_converged", "pos RMSE conv. [mm]", 1e3),
+    Column("heading_rmse_converged", "heading RMSE conv. [deg]", 180 / math.pi),
+    Column("rmse_over_pcrb", "RMSE / PCRB"),
+)
+
+
+def comparison_table(results: dict[str, dict], columns: tuple[Column, ...] = TABLE_COLUMNS) -> list[dict]:
+    """One row per method, in the given order: ``{"method": name, header: value, ...}``.
+
+    results: method name -> a ``summarize`` dict (any extra keys, e.g. ``rmse_over_pcrb``, are
+    used when a column names them).  Values are scaled to the column's unit; a missing key
+    or None (never converged) stays None.  Data only: the CLI formats and prints it.
+    """
+    rows = []
+    for method, summary in results.items():
+        row: dict = {"method": method}
+        for c in columns:
+            v = summary.get(c.key)
+            row[c.header] = None if v is None else float(v) * c.scale
+        rows.append(row)
+    return rows

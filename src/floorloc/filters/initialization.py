@@ -1,0 +1,133 @@
+"""Where a filter's particles start: uniform over the plate (the paper), or informed by the centre of pressure.
+
+An initializer draws a cloud for one frame and says how far each particle's
+proposal density is from the prior (``log_correction = log prior - log q``),
+so the filter's weights stay exact whichever proposal is used.  The prior is
+uniform: position anywhere the robot fits on the plate, heading in [0, 2 pi),
+and for the no-controls state (x, y, theta, v, omega) velocities uniform in
+their bounds.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from floorloc.filters.models import wrap_angle
+from floorloc.floor import Floor
+
+
+@dataclass(frozen=True)
+class UniformInitializer:
+    """Uniform prior and proposal.  bounds (xmin, xmax, ymin, ymax) [m] for the body origin."""
+
+    bounds: tuple[float, float, float, float]
+    state_dim: int = 3
+    max_speed: float = 0.5  # m/s, no-controls states only
+    max_yaw_rate: float = 2.0  # rad/s
+
+    def _draw_rest(self, n, rng) -> np.ndarray:
+        if self.state_dim == 3:
+            return np.empty((n, 0))
+        return np.column_stack([rng.uniform(0.0, self.max_speed, n), rng.uniform(-self.max_yaw_rate, self.max_yaw_rate, n)])
+
+    def sample(self, n: int, z, rng: np.random.Generator):
+        x0, x1, y0, y1 = self.bounds
+        pose = np.column_stack([rng.uniform(x0, x1, n), rng.uniform(y0, y1, n), rng.uniform(0.0, 2 * np.pi, n)])
+        return np.hstack([pose, self._draw_rest(n, rng)]), np.zeros(n)
+
+    def log_prior(self, x: np.ndarray) -> np.ndarray:
+        x0, x1, y0, y1 = self.bounds
+        inside = (x[:, 0] >= x0) & (x[:, 0] <= x1) & (x[:, 1] >= y0) & (x[:, 1] <= y1)
+        return np.where(inside, 0.0, -np.inf)
+
+    def move_scale(self, x: np.ndarray) -> np.ndarray:
+        """Metropolis step per pose coordinate: half the cloud's spread, the heading's taken mod pi.
+
+        A cloud split between theta and theta + pi (the half-turn symmetry of a
+        four-wheeled robot) would otherwise have a heading spread of ~pi.
+        """
+        spread_xy = x[:, :2].std(axis=0)
+        two = 2.0 * x[:, 2]
+        centre = np.arctan2(np.sin(two).mean(), np.cos(two).mean())
+        spread_th = wrap_angle(two - centre).std() / 2.0
+        return 0.5 * np.maximum(np.array([*spread_xy, spread_th]), [1e-5, 1e-5, 1e-5])
+
+
+@dataclass(frozen=True)
+class PressureCentreInitializer(UniformInitializer):
+    """Positions drawn around the load cells' centre of pressure, headings uniform.
+
+    With every support a load cell, the centre of pressure is exactly the
+    robot's centre of mass (statics, REFERENCE.md section 2), up to noise of
+    about a sigma_F / W.  For a particle of heading theta the body origin is
+    then cop - R(theta) c.  The proposal is that point plus Gaussian spread
+    ``spread`` [m] (several noise floors, so drift and model error stay inside).
+    """
+
+    cell_positions: np.ndarray = None  # (C, 2) [m]
+    cell_index: np.ndarray = None  # (C,) columns of z that are load cells
+    center_of_mass: np.ndarray = None  # (2,) body frame [m]
+    spread: float = 0.003
+
+    def centre_of_pressure(self, z: np.ndarray) -> np.ndarray | None:
+        r = np.asarray(z, dtype=float)[self.cell_index]
+        total = r.sum()
+        if not np.isfinite(total) or total <= 0:
+            return None
+        return r @ self.cell_positions / total
+
+    def sample(self, n: int, z, rng: np.random.Generator):
+        cop = self.centre_of_pressure(z)
+        if cop is None:  # nothing on the floor that the cells see: fall back to the uniform prior
+            return super().sample(n, z, rng)
+        th = rng.uniform(0.0, 2 * np.pi, n)
+        c, s = np.cos(th), np.sin(th)
+        cx, cy = self.center_of_mass
+        eps = rng.standard_normal((n, 2)) * self.spread
+        x = cop[0] - (c * cx - s * cy) + eps[:, 0]
+        y = cop[1] - (s * cx + c * cy) + eps[:, 1]
+        pose = np.column_stack([x, y, th])
+        log_q = -0.5 * np.sum(eps**2, axis=1) / self.spread**2  # up to a constant shared by all particles
+        return np.hstack([pose, self._draw_rest(n, rng)]), -log_q
+
+
+def robot_bounds(floor: Floor) -> tuple[float, float, float, float]:
+    """Where the body origin can be with the robot on the plate (ignoring heading): the plate shrunk by nothing.
+
+    Any heading is allowed, so we keep the whole plate; particles whose wheels
+    fall off it get zero likelihood from the floor model.
+    """
+    lx, ly = floor.cfg.plate.size
+    return (0.0, lx, 0.0, ly)
+
+
+def default_initializer(floor: Floor, state_dim: int = 3, informed: bool = True, **speed_bounds) -> UniformInitializer:
+    """The centre-of-pressure initializer when statics make it exact, the uniform one otherwise.
+
+    Exact needs every support to be a load cell: all edges free, no plain
+    supports; stress sensors may be present but do not count.
+    """
+    cfg = floor.cfg
+    edges = cfg.plate.edges
+    cells = np.array([i for i, s in enumerate(cfg.sensors) if s.kind == "load_cell"], dtype=int)
+    exact = not cfg.supports and all(getattr(edges, e) == "free" for e in ("left", "right", "bottom", "top"))
+    bounds = robot_bounds(floor)
+    if not (informed and exact and len(cells) >= 3):
+        return UniformInitializer(bounds, state_dim, **speed_bounds)
+    positions = np.array([cfg.sensors[i].position for i in cells])
+    return PressureCentreInitializer(
+        bounds, state_dim, **speed_bounds, cell_positions=positions, cell_index=cells,
+        center_of_mass=np.array(cfg.robot.center_of_mass), spread=max(0.003, 10 * pressure_centre_noise(floor)),
+    )
+
+
+def pressure_centre_noise(floor: Floor) -> float:
+    """1-sigma noise [m] of the centre of pressure for the robot at the plate centre: sqrt(sum sigma_i^2 d_i^2) / W."""
+    cfg = floor.cfg
+    lx, ly = cfg.plate.size
+    cells = [s for s in cfg.sensors if s.kind == "load_cell"]
+    d2 = np.array([(s.position[0] - lx / 2) ** 2 + (s.position[1] - ly / 2) ** 2 for s in cells])
+    sig = np.array([s.noise_std for s in cells])
+    return float(np.sqrt(np.sum(sig**2 * d2)) / floor.robot.weight)

@@ -1,0 +1,474 @@
+"""Recordings on disk: sensor frames, poses (TUM), robot commands and waypoint lists.  SI units throughout.
+
+``frames.csv``
+    Header ``t,<sensor ids in config order>[,<extra columns>]``, one row per frame: t [s], then each
+    sensor's reading [N for load cells, Pa for stress sensors], then any extra columns the recorder adds
+    (raw counts, a frame status: numbers, named by the reader's ``extra_columns``).
+``groundtruth.tum`` and estimates
+    The TUM trajectory format that evo and the TUM RGB-D tools read: ``timestamp tx ty tz qx qy qz qw``
+    separated by spaces, ``#`` comment lines allowed.  A planar pose (x, y, θ) is written with
+    tz = qx = qy = 0, qz = sin(θ/2), qw = cos(θ/2), θ wrapped to (−π, π] so that qw ≥ 0.  Reading gives
+    θ = 2·atan2(qz, qw) wrapped to (−π, π]; a non-planar quaternion (qx or qy non-zero) gives its yaw,
+    atan2(2(qw qz + qx qy), qw² + qx² − qy² − qz²), with a logged warning; tz is ignored.
+``controls.csv``
+    Header ``t,v,omega`` [s, m/s, rad/s].  Row k's (v, ω) is the command that drove the motion from frame
+    k−1 to frame k, as in the paper's eq 18: x_k = x_{k−1} + (v_k cos θ_{k−1} + η_x) Δt.  Row 0's
+    command is unused (the simulator writes (0, 0): the robot starts at rest).
+``waypoints.csv``
+    Header ``x,y`` [m], one waypoint a row, driven in order.
+
+Readers validate strictly and raise ``RecordingError`` with one line naming the file, the line and what is
+wrong (``run/frames.csv:14: column 's3': not a number ('abc')``).  Blank lines are skipped.  A last line
+cut short by a power loss (no trailing newline, and fewer fields or an unfinished number) is dropped
+with a logged warning: a recording stopped mid-write still reads.  Times must increase strictly.
+
+Writers check what the readers check, format the whole file in memory, write it to a temporary file in
+the same directory and ``os.replace`` it into place: a reader never sees a partial file, and a failed
+write leaves what was there.  Numbers are written as ``repr`` of the float (the shortest string that
+reads back to the same double), so a round trip is bit-exact.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import secrets
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from floorloc.errors import RecordingError
+
+log = logging.getLogger(__name__)
+
+FRAMES_FILE = "frames.csv"
+GROUNDTRUTH_FILE = "groundtruth.tum"
+CONTROLS_FILE = "controls.csv"
+CONTROLS_HEADER = ("t", "v", "omega")
+WAYPOINTS_HEADER = ("x", "y")
+
+
+@dataclass(frozen=True)
+class Frames:
+    """Sensor frames.  t (T,) [s]; readings (T, S) [N or Pa] in the order of ``sensor_ids``;
+    extra: each extra column present in the file, name -> (T,)."""
+
+    t: np.ndarray
+    readings: np.ndarray
+    sensor_ids: tuple[str, ...]
+    extra: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+# ----------------------------------------------------------------------------- frames
+
+
+def write_frames(
+    path: str | os.PathLike,
+    t: np.ndarray,
+    readings: np.ndarray,
+    sensor_ids: Sequence[str],
+    extra: Mapping[str, np.ndarray] | None = None,
+) -> None:
+    """Write ``frames.csv``.  t (T,) [s] strictly increasing; readings (T, S) [N or Pa], finite;
+    sensor_ids (S,); extra: columns written after the sensors, name -> (T,) (integer arrays as integers)."""
+    _atomic_write(path, frames_text(path, t, readings, sensor_ids, extra))
+
+
+def frames_text(path, t, readings, sensor_ids, extra=None) -> str:
+    """The text ``write_frames`` writes, after the same checks (``path`` only names the file in errors)."""
+    src = str(path)
+    t = _times(src, t)
+    readings = _matrix(src, "readings", readings, len(t), len(sensor_ids))
+    ids = [str(s) for s in sensor_ids]
+    extra = dict(extra or {})
+    names = ["t", *ids, *extra]
+    _check_names(src, names)
+    columns = [t, *readings.T]
+    for name, values in extra.items():
+        col = np.asarray(values)
+        if col.shape != t.shape:
+            raise RecordingError(
+                f"{src}: cannot write: extra column {name!r} has shape {col.shape}, expected {t.shape}"
+            )
+        columns.append(col)
+    for name, col in zip(names[1:], columns[1:]):
+        _check_finite(src, name, col)
+    return _csv_text(names, columns)
+
+
+def read_frames(
+    path: str | os.PathLike, sensor_ids: Sequence[str] | None = None, extra_columns: Sequence[str] = ()
+) -> Frames:
+    """Read ``frames.csv`` -> Frames.
+
+    sensor_ids: the config's sensors.  The header must name exactly these (in any order; the columns are
+    returned in this order); a missing or unexpected one is an error naming it.  Without it every column
+    after ``t`` that is not an extra column is a sensor, in file order.
+    extra_columns: names of extra columns the caller knows (raw counts, a frame status); each one present
+    is returned in ``Frames.extra``, the others need not be there.  Any other column is an error.
+    """
+    src = str(path)
+    header, rows, lines = _read_csv(path, tolerate_truncation=True)
+    if not header or header[0] != "t":
+        raise RecordingError(f"{src}:1: first column must be 't' (got {header[0]!r})")
+    known_extra = set(extra_columns)
+    file_sensors = [n for n in header[1:] if n not in known_extra]
+    if sensor_ids is not None:
+        want = [str(s) for s in sensor_ids]
+        missing = [s for s in want if s not in file_sensors]
+        unexpected = [s for s in file_sensors if s not in want]
+        if missing or unexpected:
+            what = "; ".join(
+                part
+                for part in (
+                    f"missing {_quoted(missing)}" if missing else "",
+                    f"not in the config: {_quoted(unexpected)}" if unexpected else "",
+                )
+                if part
+            )
+            raise RecordingError(
+                f"{src}:1: header names sensors {_id_list(file_sensors)}, the config has {_id_list(want)} ({what})"
+            )
+        order = want
+    else:
+        if not file_sensors:
+            raise RecordingError(f"{src}:1: no sensor columns after 't'")
+        order = file_sensors
+    col = {name: i for i, name in enumerate(header)}
+    data = _numbers(src, header, rows, lines)
+    t = data[:, 0].copy()
+    _check_increasing(src, "t", t, lines)
+    readings = np.ascontiguousarray(data[:, [col[s] for s in order]])
+    extra = {name: data[:, col[name]].copy() for name in header if name in known_extra}
+    return Frames(t, readings, tuple(order), extra)
+
+
+# ----------------------------------------------------------------------------- TUM
+
+
+def write_tum(path: str | os.PathLike, t: np.ndarray, poses: np.ndarray, header_comment: str | None = None) -> None:
+    """Write planar poses in TUM format.  t (T,) [s] strictly increasing; poses (T, 3) [m, m, rad].
+
+    header_comment: text written first as ``#`` comment lines (one per line of the text).
+    """
+    _atomic_write(path, tum_text(path, t, poses, header_comment))
+
+
+def tum_text(path, t, poses, header_comment=None) -> str:
+    """The text ``write_tum`` writes, after the same checks."""
+    src = str(path)
+    t = _times(src, t)
+    poses = _matrix(src, "poses", poses, len(t), 3)
+    for j, name in enumerate(("x", "y", "theta")):
+        _check_finite(src, name, poses[:, j])
+    half = wrap_angle(poses[:, 2]) / 2
+    zero = np.zeros_like(t)
+    columns = [t, poses[:, 0], poses[:, 1], zero, zero, zero, np.sin(half), np.cos(half)]
+    out = []
+    if header_comment:
+        out += [f"# {line}".rstrip() for line in header_comment.splitlines()]
+    out.append("# timestamp tx ty tz qx qy qz qw")
+    body = np.column_stack(columns).tolist()
+    out += [" ".join(map(repr, row)) for row in body]
+    return "\n".join(out) + "\n"
+
+
+def read_tum(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
+    """Read a TUM trajectory -> (t (T,) [s], poses (T, 3) [m, m, rad]), θ in (−π, π].
+
+    θ = 2·atan2(qz, qw) for a planar quaternion (qx = qy = 0); otherwise the quaternion's yaw
+    (rotation about z, in the z-y-x convention), with a warning.  tz is ignored.
+    """
+    src = str(path)
+    lines, complete = _read_lines(path)
+    rows, numbers = [], []
+    content = [(i, line) for i, line in enumerate(lines, start=1) if line.strip() and not line.lstrip().startswith("#")]
+    names = ("timestamp", "tx", "ty", "tz", "qx", "qy", "qz", "qw")
+    for pos, (lineno, line) in enumerate(content):
+        fields = line.split()
+        last_cut = pos == len(content) - 1 and not complete
+        if len(fields) != len(names):
+            if last_cut and len(fields) < len(names):
+                _warn_truncated(src, lineno)
+                continue
+            raise RecordingError(f"{src}:{lineno}: {len(fields)} values, expected {len(names)} ({' '.join(names)})")
+        values = _parse_row(src, lineno, names, fields, last_cut)
+        if values is None:
+            continue
+        rows.append(lineno)
+        numbers.append(values)
+    data = np.array(numbers, dtype=float).reshape(-1, len(names))
+    _check_all_finite(src, names, data, rows)
+    t = data[:, 0].copy()
+    _check_increasing(src, "timestamp", t, rows)
+    qx, qy, qz, qw = data[:, 4], data[:, 5], data[:, 6], data[:, 7]
+    norm = np.sqrt(qx**2 + qy**2 + qz**2 + qw**2)
+    if np.any(norm == 0):
+        i = int(np.flatnonzero(norm == 0)[0])
+        raise RecordingError(f"{src}:{rows[i]}: zero quaternion")
+    planar = (qx == 0) & (qy == 0)
+    theta = 2 * np.arctan2(qz, qw)
+    if not planar.all():
+        i = int(np.flatnonzero(~planar)[0])
+        log.warning("%s:%d: non-planar orientation (qx, qy not 0): taking its yaw", src, rows[i])
+        yaw = np.arctan2(2 * (qw * qz + qx * qy), qw**2 + qx**2 - qy**2 - qz**2)
+        theta = np.where(planar, theta, yaw)
+    poses = np.column_stack([data[:, 1], data[:, 2], wrap_angle(theta)])
+    return t, poses
+
+
+# ----------------------------------------------------------------------------- controls
+
+
+def write_controls(path: str | os.PathLike, t: np.ndarray, controls: np.ndarray) -> None:
+    """Write ``controls.csv``.  t (T,) [s]; controls (T, 2) [m/s, rad/s], row k drove frame k−1 to k."""
+    _atomic_write(path, controls_text(path, t, controls))
+
+
+def controls_text(path, t, controls) -> str:
+    """The text ``write_controls`` writes, after the same checks."""
+    src = str(path)
+    t = _times(src, t)
+    controls = _matrix(src, "controls", controls, len(t), 2)
+    _check_finite(src, "v", controls[:, 0])
+    _check_finite(src, "omega", controls[:, 1])
+    return _csv_text(list(CONTROLS_HEADER), [t, controls[:, 0], controls[:, 1]])
+
+
+def read_controls(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
+    """Read ``controls.csv`` -> (t (T,) [s], controls (T, 2) [m/s, rad/s])."""
+    src = str(path)
+    header, rows, lines = _read_csv(path, tolerate_truncation=True)
+    if tuple(header) != CONTROLS_HEADER:
+        raise RecordingError(f"{src}:1: header must be {','.join(CONTROLS_HEADER)!r} (got {','.join(header)!r})")
+    data = _numbers(src, header, rows, lines)
+    t = data[:, 0].copy()
+    _check_increasing(src, "t", t, lines)
+    return t, np.ascontiguousarray(data[:, 1:])
+
+
+# ----------------------------------------------------------------------------- waypoints
+
+
+def read_waypoints(path: str | os.PathLike) -> np.ndarray:
+    """Read a waypoint list (header ``x,y``) -> (N, 2) [m], N >= 2, in file order."""
+    src = str(path)
+    header, rows, lines = _read_csv(path, tolerate_truncation=False)
+    if tuple(header) != WAYPOINTS_HEADER:
+        raise RecordingError(f"{src}:1: header must be {','.join(WAYPOINTS_HEADER)!r} (got {','.join(header)!r})")
+    data = _numbers(src, header, rows, lines)
+    if len(data) < 2:
+        raise RecordingError(f"{src}: needs at least two waypoints (got {len(data)})")
+    return data
+
+
+def write_waypoints(path: str | os.PathLike, waypoints: np.ndarray) -> None:
+    """Write a waypoint list (N, 2) [m]."""
+    src = str(path)
+    w = np.asarray(waypoints, dtype=float)
+    if w.ndim != 2 or w.shape[1] != 2:
+        raise RecordingError(f"{src}: cannot write: waypoints has shape {w.shape}, expected (N, 2)")
+    for j, name in enumerate(WAYPOINTS_HEADER):
+        _check_finite(src, name, w[:, j])
+    _atomic_write(path, _csv_text(list(WAYPOINTS_HEADER), [w[:, 0], w[:, 1]]))
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def wrap_angle(theta):
+    """Angles [rad] -> the same angles in (−π, π]."""
+    w = np.remainder(np.asarray(theta, dtype=float) + np.pi, 2 * np.pi) - np.pi
+    return np.where(w <= -np.pi, w + 2 * np.pi, w)
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> None:
+    """Write ``text`` to a temporary file beside ``path``, then rename it into place."""
+    _atomic_write(path, text)
+
+
+def _atomic_write(path, text: str) -> None:
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
+    try:
+        with open(tmp, "x", encoding="utf-8", newline="\n") as fh:  # "x": created with the umask's mode
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise RecordingError(f"{path}: cannot write ({exc.strerror or exc})") from None
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def _read_lines(path) -> tuple[list[str], bool]:
+    """The file's lines (without line ends) and whether its last line was complete (ended by a newline)."""
+    src = str(path)
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise RecordingError(f"{src}: no such file") from None
+    except IsADirectoryError:
+        raise RecordingError(f"{src}: is a directory, expected a file") from None
+    except UnicodeDecodeError:
+        raise RecordingError(f"{src}: not UTF-8 text") from None
+    except OSError as exc:
+        raise RecordingError(f"{src}: cannot read ({exc.strerror or exc})") from None
+    complete = text.endswith("\n")
+    lines = text.split("\n")
+    if complete:
+        lines.pop()
+    return [line.rstrip("\r") for line in lines], complete
+
+
+def _read_csv(path, tolerate_truncation: bool) -> tuple[list[str], list[list[str]], list[int]]:
+    """Header names, the data rows' fields and their line numbers; drops a truncated last line."""
+    src = str(path)
+    lines, complete = _read_lines(path)
+    numbered = [(i, line) for i, line in enumerate(lines, start=1) if line.strip()]
+    if not numbered:
+        raise RecordingError(f"{src}: empty file, expected a header line")
+    head_no, head = numbered[0]
+    header = [name.strip() for name in head.split(",")]
+    for i, name in enumerate(header, start=1):
+        if not name:
+            raise RecordingError(f"{src}:{head_no}: column {i} has no name")
+    seen = set()
+    for name in header:
+        if name in seen:
+            raise RecordingError(f"{src}:{head_no}: column {name!r} appears twice")
+        seen.add(name)
+    rows, linenos = [], []
+    body = numbered[1:]
+    for pos, (lineno, line) in enumerate(body):
+        fields = line.split(",")
+        last_cut = tolerate_truncation and pos == len(body) - 1 and not complete
+        if len(fields) != len(header):
+            if last_cut and len(fields) < len(header):
+                _warn_truncated(src, lineno)
+                continue
+            raise RecordingError(f"{src}:{lineno}: {len(fields)} values, expected {len(header)}")
+        if last_cut and not _is_number(fields[-1]):
+            _warn_truncated(src, lineno)
+            continue
+        rows.append(fields)
+        linenos.append(lineno)
+    return header, rows, linenos
+
+
+def _numbers(src, header, rows, lines) -> np.ndarray:
+    """rows of strings -> (N, C) floats; one line naming the first bad cell, non-finite ones included."""
+    out = np.empty((len(rows), len(header)))
+    for r, (fields, lineno) in enumerate(zip(rows, lines)):
+        try:
+            out[r] = [float(f) for f in fields]
+        except ValueError:
+            _parse_row(src, lineno, header, fields, False)  # raises naming the column
+    _check_all_finite(src, header, out, lines)
+    return out
+
+
+def _parse_row(src, lineno, names, fields, last_cut):
+    """Fields -> floats, or None for a truncated last line; RecordingError naming a bad column."""
+    values = []
+    for j, (name, text) in enumerate(zip(names, fields)):
+        try:
+            values.append(float(text))
+        except ValueError:
+            if last_cut and j == len(fields) - 1:
+                _warn_truncated(src, lineno)
+                return None
+            raise RecordingError(f"{src}:{lineno}: column {name!r}: not a number ({text.strip()!r})") from None
+    return values
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def _check_all_finite(src, names, data, lines) -> None:
+    bad = ~np.isfinite(data)
+    if bad.any():
+        r, c = np.argwhere(bad)[0]
+        what = "NaN" if np.isnan(data[r, c]) else "infinite value"
+        raise RecordingError(f"{src}:{lines[r]}: {what} in column {names[c]!r}")
+
+
+def _check_increasing(src, name, t, lines) -> None:
+    bad = np.flatnonzero(np.diff(t) <= 0)
+    if bad.size:
+        i = int(bad[0]) + 1
+        raise RecordingError(f"{src}:{lines[i]}: {name} not increasing ({float(t[i])!r} after {float(t[i - 1])!r})")
+
+
+def _warn_truncated(src, lineno) -> None:
+    log.warning("%s:%d: last line cut short (no newline at the end of the file): dropped", src, lineno)
+
+
+def _times(src, t) -> np.ndarray:
+    t = np.asarray(t, dtype=float)
+    if t.ndim != 1:
+        raise RecordingError(f"{src}: cannot write: t has shape {t.shape}, expected (T,)")
+    _check_finite(src, "t", t)
+    bad = np.flatnonzero(np.diff(t) <= 0)
+    if bad.size:
+        i = int(bad[0]) + 1
+        raise RecordingError(
+            f"{src}: cannot write: t not increasing at row {i} ({float(t[i])!r} after {float(t[i - 1])!r})"
+        )
+    return t
+
+
+def _matrix(src, name, values, rows, cols) -> np.ndarray:
+    m = np.asarray(values, dtype=float)
+    if m.shape != (rows, cols):
+        raise RecordingError(f"{src}: cannot write: {name} has shape {m.shape}, expected ({rows}, {cols})")
+    return m
+
+
+def _check_finite(src, name, values) -> None:
+    v = np.asarray(values)
+    if v.dtype.kind == "f":
+        bad = np.flatnonzero(~np.isfinite(v))
+        if bad.size:
+            i = int(bad[0])
+            raise RecordingError(f"{src}: cannot write: {name} at row {i} is {float(v[i])!r}, not a finite number")
+
+
+def _check_names(src, names) -> None:
+    seen = set()
+    for name in names:
+        if not name or name != name.strip() or any(c in name for c in ",\n\r\"'"):
+            raise RecordingError(f"{src}: cannot write: column name {name!r} (empty, or has a comma, quote or spaces)")
+        if name in seen:
+            raise RecordingError(f"{src}: cannot write: column {name!r} appears twice")
+        seen.add(name)
+
+
+def _csv_text(names: list[str], columns: list[np.ndarray]) -> str:
+    cols = [c.tolist() if np.asarray(c).dtype.kind in "iu" else np.asarray(c, dtype=float).tolist() for c in columns]
+    body = [",".join(map(repr, row)) for row in zip(*cols)]
+    return "\n".join([",".join(names), *body]) + "\n"
+
+
+def _quoted(names: list[str]) -> str:
+    return ", ".join(repr(n) for n in names)
+
+
+def _id_list(ids: Sequence[str]) -> str:
+    """'s1, s2, s3' or, for long lists, 's1..s9' (the ends and the count)."""
+    ids = list(ids)
+    if not ids:
+        return "none"
+    if len(ids) <= 4:
+        return ", ".join(ids)
+    return f"{ids[0]}..{ids[-1]} ({len(ids)})"

@@ -1,0 +1,220 @@
+"""Run any localization method over a recording: frames (and optionally controls) in, poses out.
+
+Methods, all on the same data and the same interface (``step(control, z, dt)``):
+
+* ``pf`` -- the particle filter made to work in practice: centre-of-pressure
+  informed start, annealed first update, ESS-triggered resampling, a robust
+  likelihood, relocalization when lost;
+* ``pf-paper`` -- the paper's filter as written: uniform start, plain Gaussian
+  likelihood, systematic resampling every step;
+* ``ekf`` -- an extended Kalman filter on the same models;
+* ``dead-reckoning`` -- the commands integrated from the start pose;
+* ``cop`` -- the load cells' centre of pressure, heading from the travel direction.
+
+With controls the motion model is eqs 18-20; without, the velocities join the
+state (``ConstantVelocityMotion``), for the robot that carries nothing and
+tells nothing.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from floorloc.errors import FloorlocError
+from floorloc.filters.baselines import CentreOfPressure, DeadReckoning
+from floorloc.filters.initialization import UniformInitializer, default_initializer, robot_bounds
+from floorloc.filters.kalman import ExtendedKalmanFilter
+from floorloc.filters.models import ConstantVelocityMotion, ControlledMotion, FloorMeasurement
+from floorloc.filters.particle import Estimate, ParticleFilter, Relocalization
+from floorloc.floor import Floor
+
+log = logging.getLogger(__name__)
+
+METHODS = ("pf", "pf-paper", "ekf", "dead-reckoning", "cop")
+
+
+@dataclass(frozen=True)
+class Options:
+    """Everything a method can be tuned by; None means the config's [filter] / [motion] value."""
+
+    particles: int | None = None
+    resampling: str | None = None
+    resample_threshold: float | None = None
+    recovery: bool | None = None
+    velocity_noise: float | None = None
+    yaw_rate_noise: float | None = None
+    top_k: int | None = None
+    initial_pose: tuple[float, float, float] | None = None
+    # No-controls motion: how fast the robot's velocities may change, and their bounds.
+    accel_noise: float = 0.5  # m/s^2
+    yaw_accel_noise: float = 4.0  # rad/s^2
+    max_speed: float = 0.5  # m/s
+    max_yaw_rate: float = 2.0  # rad/s
+    outlier_prob: float = 1e-3  # pf only: weight of the broad outlier component per sensor
+    extra: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """t (T,) [s]; poses (T, 3) [m, m, rad]; cov (T, 3, 3) (NaN where a method has none); per-step flags."""
+
+    t: np.ndarray
+    poses: np.ndarray
+    cov: np.ndarray
+    relocalized: np.ndarray
+    method: str
+    snapshots: dict = field(default_factory=dict)  # frame -> particles (<= 3000, D) after that frame's update
+
+
+def motion_model(floor: Floor, options: Options, with_controls: bool):
+    """The motion model for known controls (eqs 18-20) or for none (velocities in the state)."""
+    m = floor.cfg.motion
+    vn = options.velocity_noise if options.velocity_noise is not None else (m.velocity_noise if m else None)
+    wn = options.yaw_rate_noise if options.yaw_rate_noise is not None else (m.yaw_rate_noise if m else None)
+    if vn is None or wn is None:
+        raise FloorlocError("config has no [motion] section (velocity_noise, yaw_rate_noise) and none was given")
+    if with_controls:
+        return ControlledMotion(vn, wn)
+    return ConstantVelocityMotion(vn, wn, options.accel_noise, options.yaw_accel_noise, options.max_speed,
+                                  options.max_yaw_rate)
+
+
+def make_estimator(method: str, floor: Floor, options: Options, with_controls: bool, rng: np.random.Generator):
+    """The object whose ``step(control, z, dt)`` is one frame of ``method``."""
+    if method not in METHODS:
+        raise FloorlocError(f"unknown method {method!r}, expected one of {', '.join(METHODS)}")
+    fc = floor.cfg.filter
+    motion = motion_model(floor, options, with_controls) if method != "cop" else None
+    n = options.particles or fc.particles
+    resampling = options.resampling or fc.resampling
+    if method == "pf-paper":
+        meas = FloorMeasurement(floor, top_k=options.top_k)
+        init = UniformInitializer(robot_bounds(floor), motion.state_dim, options.max_speed, options.max_yaw_rate)
+        return ParticleFilter(motion, meas, init, n, rng, resampling=resampling, resample_threshold=1.0)
+    if method == "pf":
+        meas = FloorMeasurement(floor, top_k=options.top_k, outlier_prob=options.outlier_prob)
+        init = default_initializer(floor, motion.state_dim, max_speed=options.max_speed,
+                                   max_yaw_rate=options.max_yaw_rate)
+        recovery = fc.recovery if options.recovery is None else options.recovery
+        threshold = options.resample_threshold or fc.resample_threshold
+        return ParticleFilter(motion, meas, init, n, rng, resampling=resampling, resample_threshold=threshold,
+                              anneal=True, relocalization=Relocalization() if recovery else None)
+    start = _Start(floor, options, motion.state_dim if motion else 3)
+    if method == "ekf":
+        meas = FloorMeasurement(floor, top_k=options.top_k)
+        return ExtendedKalmanFilter(motion, meas, start.gaussian)
+    if method == "dead-reckoning":
+        if not with_controls:
+            raise FloorlocError("dead-reckoning needs the commands: give --controls")
+        return DeadReckoning(motion, start.pose)
+    cells = np.array([i for i, s in enumerate(floor.cfg.sensors) if s.kind == "load_cell"], dtype=int)
+    if len(cells) < 3:
+        raise FloorlocError("cop needs at least three load cells")
+    positions = np.array([floor.cfg.sensors[i].position for i in cells])
+    return CentreOfPressure(positions, cells, np.array(floor.cfg.robot.center_of_mass), start.pose)
+
+
+@dataclass
+class _Start:
+    """A single starting pose for the estimators that need one (EKF, dead reckoning, cop)."""
+
+    floor: Floor
+    options: Options
+    state_dim: int
+
+    def pose(self, z) -> np.ndarray:
+        if self.options.initial_pose is not None:
+            return np.array(self.options.initial_pose, dtype=float)
+        return initial_guess(self.floor, z)
+
+    def gaussian(self, z):
+        mean = np.zeros(self.state_dim)
+        mean[:3] = self.pose(z)
+        sd = np.array([0.003, 0.003, np.deg2rad(3.0), 0.1, 0.5][: self.state_dim])
+        return mean, np.diag(sd**2)
+
+
+def initial_guess(floor: Floor, z: np.ndarray, n_headings: int = 720) -> np.ndarray:
+    """The best single pose for one frame: centre-of-pressure position, heading by a scan of the likelihood.
+
+    The robot's half-turn symmetry makes theta and theta + pi near ties, so
+    the scan picks either; the EKF inherits that.
+    """
+    init = default_initializer(floor)
+    meas = FloorMeasurement(floor)
+    th = np.linspace(0.0, 2 * np.pi, n_headings, endpoint=False)
+    cop = init.centre_of_pressure(z) if hasattr(init, "centre_of_pressure") else None
+    if cop is None:
+        lx, ly = floor.cfg.plate.size
+        gx, gy = np.meshgrid(np.linspace(0, lx, 49), np.linspace(0, ly, 49))
+        cand = np.column_stack([np.repeat(gx.ravel(), 36), np.repeat(gy.ravel(), 36),
+                                np.tile(np.linspace(0, 2 * np.pi, 36, endpoint=False), gx.size)])
+        return cand[int(np.argmax(meas.log_likelihood(cand, z)))]
+    c = np.array(floor.cfg.robot.center_of_mass)
+    x = cop[0] - (np.cos(th) * c[0] - np.sin(th) * c[1])
+    y = cop[1] - (np.sin(th) * c[0] + np.cos(th) * c[1])
+    cand = np.column_stack([x, y, th])
+    return cand[int(np.argmax(meas.log_likelihood(cand, z)))]
+
+
+def controls_for_frames(t_frames: np.ndarray, t_controls: np.ndarray, controls: np.ndarray) -> np.ndarray:
+    """(T, 2) command per frame: the control row stamped at the frame's time (within half a frame).
+
+    FloorlocError naming the first frame without one.
+    """
+    if len(t_controls) == 0:
+        raise FloorlocError("controls: no rows")
+    idx = np.clip(np.searchsorted(t_controls, t_frames), 0, len(t_controls) - 1)
+    prev = np.clip(idx - 1, 0, len(t_controls) - 1)
+    best = np.where(np.abs(t_controls[prev] - t_frames) < np.abs(t_controls[idx] - t_frames), prev, idx)
+    gap = np.abs(t_controls[best] - t_frames)
+    half = 0.5 * np.median(np.diff(t_frames)) if len(t_frames) > 1 else np.inf
+    bad = np.flatnonzero(gap > half + 1e-9)
+    if bad.size:
+        k = int(bad[0])
+        raise FloorlocError(f"controls: no command within half a frame of frame {k} (t = {t_frames[k]:.6g} s)")
+    return controls[best]
+
+
+def run(estimator, t: np.ndarray, frames: np.ndarray, controls: np.ndarray | None) -> Iterator[Estimate]:
+    """Step an estimator through frames (T, S) at times t (T,), yielding one Estimate per frame."""
+    dts = np.diff(t, prepend=t[0] - (np.median(np.diff(t)) if len(t) > 1 else 0.05))
+    for k in range(len(t)):
+        yield estimator.step(None if controls is None else controls[k], frames[k], float(dts[k]))
+
+
+def localize(
+    floor: Floor,
+    t: np.ndarray,
+    frames: np.ndarray,
+    controls: np.ndarray | None = None,
+    method: str = "pf",
+    seed: int = 0,
+    options: Options = Options(),
+    progress: Callable[[int], None] | None = None,
+    snapshot_frames: tuple[int, ...] = (),
+) -> Trajectory:
+    """Localize over a whole recording.
+
+    t (T,) [s]; frames (T, S) in config sensor order [N or Pa]; controls (T, 2)
+    [m/s, rad/s] per frame or None (no-controls mode); seed for the filter's
+    own numpy Generator.  progress(k) is called after each frame; for a
+    particle filter the particles after each of ``snapshot_frames`` are kept.
+    """
+    rng = np.random.default_rng(seed)
+    est = make_estimator(method, floor, options, controls is not None, rng)
+    poses = np.empty((len(t), 3))
+    cov = np.empty((len(t), 3, 3))
+    relocalized = np.zeros(len(t), dtype=bool)
+    snapshots = {}
+    for k, e in enumerate(run(est, t, frames, controls)):
+        poses[k], cov[k], relocalized[k] = e.mean[:3], e.cov[:3, :3], e.relocalized
+        if k in snapshot_frames and getattr(est, "particles", None) is not None:
+            snapshots[k] = est.particles[:: max(1, len(est.particles) // 3000)].copy()
+        if progress:
+            progress(k)
+    return Trajectory(np.asarray(t, dtype=float), poses, cov, relocalized, method, snapshots)
