@@ -96,3 +96,93 @@ def test_demo_runs_every_method_and_draws_the_figures(tmp_path):
     for method in ("pf", "pf-paper", "ekf", "dead-reckoning", "cop"):
         assert method in res.stdout
     assert (tmp_path / "demo" / "run" / "frames.csv").exists()
+
+
+# ----------------------------------------------------------------------------- simulate / localize / evaluate
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run")
+    res = run("simulate", SIM, "--trajectory", "circle", "--duration", "4", "--seed", "3", "--out", str(out))
+    assert res.exit_code == 0, res.output
+    return out
+
+
+def test_simulate_localize_evaluate_round_trip(recorded, tmp_path):
+    assert (recorded / "frames.csv").read_text().splitlines()[0] == "t," + ",".join(f"s{i}" for i in range(1, 10))
+    assert (recorded / "controls.csv").read_text().splitlines()[0] == "t,v,omega"
+    est = tmp_path / "est.tum"
+    res = run("localize", SIM, str(recorded / "frames.csv"), "--controls", str(recorded / "controls.csv"),
+              "--particles", "3000", "--seed", "1", "--out", str(est))
+    assert res.exit_code == 0, res.output
+    res = run("evaluate", "--gt", str(recorded / "groundtruth.tum"), "--est", str(est), "--config", SIM,
+              "--controls", str(recorded / "controls.csv"), "--json")
+    assert res.exit_code == 0, res.output
+    s = json.loads(res.stdout)
+    n_frames = len((recorded / "frames.csv").read_text().splitlines()) - 1
+    assert s["n"] == n_frames and s["position_rmse"] < 0.002 and s["time_to_converge"] <= 3.0
+    assert 0.5 < s["rmse_over_pcrb"] < 1.5 and 1e-4 < s["pcrb_position_rms"] < 5e-4
+
+
+def test_localize_without_controls_and_each_baseline(recorded, tmp_path):
+    for method in ("pf", "ekf", "cop", "pf-paper"):
+        est = tmp_path / f"{method}.tum"
+        res = run("localize", SIM, str(recorded / "frames.csv"), "--method", method, "--particles", "1000", "--out", str(est))
+        assert res.exit_code == 0, (method, res.output)
+        poses = [ln for ln in est.read_text().splitlines() if not ln.startswith("#")]
+        assert len(poses) == len((recorded / "frames.csv").read_text().splitlines()) - 1
+
+
+def _copy_with(recorded, tmp_path, transform):
+    bad = tmp_path / "frames.csv"
+    lines = (recorded / "frames.csv").read_text().splitlines()
+    bad.write_text("\n".join(transform(lines)) + "\n")
+    return bad
+
+
+@pytest.mark.parametrize(
+    "transform, message",
+    [
+        (lambda ls: ls[:5] + [ls[5] + ",1.0"] + ls[6:], ":6: 11 values, expected 10"),
+        (lambda ls: ls[:5] + [ls[5].rsplit(",", 1)[0] + ",abc"] + ls[6:], ":6: column 's9': not a number ('abc')"),
+        (lambda ls: ls[:5] + [ls[5].rsplit(",", 1)[0] + ",nan"] + ls[6:], ":6: NaN in column 's9'"),
+        (lambda ls: [ls[0].replace(",s9", "")] + [r.rsplit(",", 1)[0] for r in ls[1:]], "s9"),
+    ],
+    ids=["column count", "non-numeric", "nan", "sensors differ"],
+)
+def test_localize_bad_recordings_give_one_line_and_no_output(recorded, tmp_path, transform, message):
+    bad = _copy_with(recorded, tmp_path, transform)
+    est = tmp_path / "est.tum"
+    res = run("localize", SIM, str(bad), "--out", str(est))
+    assert res.exit_code == 1
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"error: {bad}") and message in lines[0], lines
+    assert not est.exists()
+
+
+def test_missing_files_are_named(recorded, tmp_path):
+    est = tmp_path / "est.tum"
+    res = run("localize", SIM, str(tmp_path / "nope.csv"), "--out", str(est))
+    assert res.exit_code == 1 and str(tmp_path / "nope.csv") in res.stderr and not est.exists()
+    res = run("evaluate", "--gt", str(tmp_path / "nope.tum"), "--est", str(recorded / "groundtruth.tum"))
+    assert res.exit_code == 1 and len(res.stderr.strip().splitlines()) == 1 and "nope.tum" in res.stderr
+    res = run("localize", SIM, str(recorded / "frames.csv"), "--controls", str(tmp_path / "u.csv"), "--out", str(est))
+    assert res.exit_code == 1 and "u.csv" in res.stderr and not est.exists()
+
+
+def test_simulate_refuses_bad_waypoints_before_writing(tmp_path):
+    wp = tmp_path / "wp.csv"
+    wp.write_text("x,y\n0.6,0.6\n1.15,0.6\n")
+    out = tmp_path / "run"
+    res = run("simulate", SIM, "--trajectory", f"waypoints:{wp}", "--duration", "5", "--out", str(out))
+    assert res.exit_code == 1 and len(res.stderr.strip().splitlines()) == 1 and "waypoint" in res.stderr
+    assert not out.exists()
+
+
+def test_bench_json_has_the_documented_keys():
+    res = run("bench", SIM, "--particles", "2000", "--json")
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.stdout)
+    assert set(out) == {"influence_poses_per_s", "fem_poses_per_s", "speedup", "particles", "filter_ms_per_step"}
+    assert out["particles"] == 2000 and out["speedup"] > 10 and out["filter_ms_per_step"] > 0

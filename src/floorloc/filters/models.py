@@ -175,6 +175,21 @@ class FloorMeasurement:
             outlier_prob=self.outlier_prob, outlier_scale=self.outlier_scale,
         )
 
+    def chi2(self, x: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """Plain Gaussian chi-square sum_s (z_s - h_s(x))^2 / sigma_s^2 of states (N, D) -> (N,).
+
+        The consistency test of a state: about the number of sensors used when
+        it is right, whatever ``outlier_prob`` says (the robust likelihood caps
+        what one sensor can cost, so it cannot tell "lost" from "one spike").
+        """
+        z = np.asarray(z, dtype=float)
+        return -2.0 * self._field.pose_log_likelihood(x[:, :3], self._wheels, self._loads, np.nan_to_num(z),
+                                                      self.weights_for(z))
+
+    @property
+    def n_used(self) -> int:
+        return self.top_k if self.top_k is not None else self.n_sensors
+
     def jacobian(self, x: np.ndarray, step: float = 1e-6) -> np.ndarray:
         """dh/dx at one state (D,) by central differences -> (S, 3)."""
         pts = np.repeat(np.asarray(x[:3], dtype=float)[None], 6, axis=0)

@@ -114,6 +114,7 @@ class ParticleFilter:
     def step(self, control, z: np.ndarray, dt: float) -> Estimate:
         """Advance one frame: control (v, omega) or None, readings z (S,), dt [s]."""
         z = np.asarray(z, dtype=float)
+        self._z = z
         if self.particles is None:
             x, ll, steps = self._global(z)
             return self._finish(x, ll, steps=steps, relocalized=False)
@@ -146,7 +147,7 @@ class ParticleFilter:
             w = np.full(len(x), 1.0 / len(x))
         ess = effective_sample_size(w)
         mean, cov = weighted_mean_cov(x, w)
-        chi2 = float(-2.0 * np.max(chi2_ll if chi2_ll is not None else lw))
+        chi2 = self._best_chi2(x, chi2_ll if chi2_ll is not None else lw, self._z)
         resampled = ess < self.resample_threshold * len(x) if force_resample is None else force_resample
         if resampled:
             idx = self.resample(w, self.rng)
@@ -196,10 +197,17 @@ class ParticleFilter:
             lp = np.where(accept, lp_new, lp)
         return x, ll
 
+    def _best_chi2(self, x, ll, z) -> float:
+        """Chi-square of the most likely particle: the measurement's own test if it has one."""
+        if hasattr(self.measurement, "chi2"):
+            return float(self.measurement.chi2(x[int(np.argmax(ll))][None], z)[0])
+        return float(-2.0 * np.max(ll))
+
     def _maybe_relocalize(self, x, lw, ll, z):
         rel = self.relocalization
-        chi2 = -2.0 * np.max(ll)
-        if not chi2 > rel.threshold(self.measurement.n_sensors):
+        chi2 = self._best_chi2(x, ll, z)
+        n_used = getattr(self.measurement, "n_used", self.measurement.n_sensors)
+        if not chi2 > rel.threshold(n_used):
             rel._suspicious = 0
             return x, lw, ll, False, 0
         rel._suspicious += 1
@@ -208,7 +216,7 @@ class ParticleFilter:
         rel._suspicious = 0
         x_new, lw_new, steps = self._global(z)
         ll_new = self.measurement.log_likelihood(x_new, z)
-        chi2_new = -2.0 * np.max(ll_new)
+        chi2_new = self._best_chi2(x_new, ll_new, z)
         if chi2_new < rel.improvement * chi2:
             log.info("relocalized: best chi-square %.3g -> %.3g", chi2, chi2_new)
             return x_new, lw_new, ll_new, True, steps
