@@ -7,7 +7,8 @@ Scenario: examples/paper_sim.toml, a figure-8 at 0.1 m/s for --duration seconds 
 (no initial pose given to any filter), known controls unless 'no-controls'.
 
 * white: white sensor noise at the config's noise_std, for which the PCRB is exact;
-* realistic: HX711 recordings (drift, quantization, spikes, unsynchronized channels);
+* realistic: HX711 recordings (drift, quantization, spikes, unsynchronized channels), the filters
+  told the readings' mean latency (1/86 s);
 * kidnap: white noise, the robot carried 0.3 m at half time; "back" = position < 5 mm and
   heading < 5 deg again (held 0.5 s) within 3 s of the kidnap;
 * no-controls: white noise, no controls.csv (the velocities are in the filter's state).
@@ -60,8 +61,10 @@ def one_seed(args) -> dict:
         if method == "dead-reckoning" and controls is None:
             continue
         t0 = time.perf_counter()
+        # HX711 values lag their frame by 1/(2 f) to 3/(2 f) at f = 80-92 SPS: tell the filters 1/86 s.
+        latency = 1 / 86 if scenario == "realistic" else 0.0
         traj = localize(floor, run.t, run.readings, controls, method=method, seed=seed + 10_000,
-                        options=Options(particles=particles))
+                        options=Options(particles=particles, latency=latency))
         elapsed = time.perf_counter() - t0
         pos = ev.position_errors(run.truth, traj.poses)
         head = ev.heading_errors(run.truth, traj.poses)

@@ -280,12 +280,12 @@ def _mm(value) -> str:
 
 
 def _options(particles=None, resampling=None, resample_threshold=None, recovery=None, top_k=None,
-             initial_pose=None, velocity_noise=None, yaw_rate_noise=None):
+             initial_pose=None, velocity_noise=None, yaw_rate_noise=None, latency=None):
     from floorloc.localization import Options
 
     return Options(particles=particles, resampling=resampling, resample_threshold=resample_threshold,
                    recovery=recovery, top_k=top_k, initial_pose=initial_pose, velocity_noise=velocity_noise,
-                   yaw_rate_noise=yaw_rate_noise)
+                   yaw_rate_noise=yaw_rate_noise, latency=latency)
 
 
 def _progress(total: int, label: str):
@@ -311,9 +311,11 @@ def _progress(total: int, label: str):
               help="Start pose for ekf, dead-reckoning and cop (default: from the first frame).")
 @click.option("--velocity-noise", type=click.FloatRange(min=0, min_open=True), help="Override [motion] [m/s].")
 @click.option("--yaw-rate-noise", type=click.FloatRange(min=0, min_open=True), help="Override [motion] [rad/s].")
+@click.option("--latency", type=click.FloatRange(min=0), help="How long the readings lag their timestamps [s] "
+              "(an HX711 at f SPS: about 1/f); overrides [filter] latency.")
 @click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=Path), help="Estimated trajectory (TUM).")
 def localize(config, frames, controls, method, particles, seed, resampling, resample_threshold, recovery, top_k,
-             initial_pose, velocity_noise, yaw_rate_noise, out):
+             initial_pose, velocity_noise, yaw_rate_noise, latency, out):
     """Localize the robot over a recording FRAMES (frames.csv) of the floor in CONFIG; write its poses as TUM."""
     from floorloc.io.recordings import read_controls, read_frames, write_tum
     from floorloc.localization import controls_for_frames
@@ -326,7 +328,7 @@ def localize(config, frames, controls, method, particles, seed, resampling, resa
         t_u, u_rows = read_controls(controls)
         u = controls_for_frames(rec.t, t_u, u_rows)
     opts = _options(particles, resampling, resample_threshold, recovery, top_k, initial_pose, velocity_noise,
-                    yaw_rate_noise)
+                    yaw_rate_noise, latency)
     fl = Floor(cfg)
     t0 = time.perf_counter()
     with _progress(len(rec.t), f"{method}") as bar:

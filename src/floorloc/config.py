@@ -118,6 +118,7 @@ class Filter(_Frozen):
     resampling: Literal["systematic", "stratified", "residual", "multinomial"] = "systematic"
     resample_threshold: float = Field(default=0.5, gt=0, le=1, description="resample when ESS < this * N")
     recovery: bool = True
+    latency: float = Field(default=0.0, ge=0, description="how long the readings lag their timestamps [s]")
 
 
 class FloorConfig(_Frozen):

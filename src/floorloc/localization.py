@@ -55,6 +55,7 @@ class Options:
     max_speed: float = 0.5  # m/s
     max_yaw_rate: float = 2.0  # rad/s
     outlier_prob: float = 1e-3  # pf only: weight of the broad outlier component per sensor
+    latency: float | None = None  # s the readings lag their timestamps (None: the config's [filter])
     extra: dict = field(default_factory=dict)
 
 
@@ -211,8 +212,15 @@ def localize(
     cov = np.empty((len(t), 3, 3))
     relocalized = np.zeros(len(t), dtype=bool)
     snapshots = {}
+    latency = options.latency if options.latency is not None else floor.cfg.filter.latency
+    motion = getattr(est, "motion", None)
     for k, e in enumerate(run(est, t, frames, controls)):
-        poses[k], cov[k], relocalized[k] = e.mean[:3], e.cov[:3, :3], e.relocalized
+        mean = e.mean
+        if latency and motion is not None:
+            # The readings show the robot `latency` ago: report where it is at the frame's time.
+            u = None if controls is None else controls[min(k + 1, len(controls) - 1)]
+            mean = motion.mean(mean[None], u, latency)[0]
+        poses[k], cov[k], relocalized[k] = mean[:3], e.cov[:3, :3], e.relocalized
         if k in snapshot_frames and getattr(est, "particles", None) is not None:
             snapshots[k] = est.particles[:: max(1, len(est.particles) // 3000)].copy()
         if progress:
