@@ -13,7 +13,7 @@ from floorloc.config import load_config, parse_config
 from floorloc.errors import FloorlocError, OffPlateError
 from floorloc.floor import Floor
 from floorloc.io import read_controls, read_frames, read_tum
-from floorloc.io.recordings import wrap_angle
+from floorloc.robot import wrap_angle
 from floorloc.robot import GRAVITY
 from floorloc.sim import (
     DEFAULT_MARGIN,

@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from floorloc.errors import FloorlocError
+from floorloc.robot import wrap_angle
 
 if TYPE_CHECKING:  # the floor (numba, the plate) is only needed by pcrb's caller
     from floorloc.floor import Floor
@@ -98,12 +99,6 @@ def _times(t, what: str) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- errors
-
-
-def wrap_angle(a: np.ndarray) -> np.ndarray:
-    """Angles [rad] -> the same angles in (-pi, pi] (pi stays pi, -pi becomes pi)."""
-    a = np.asarray(a, dtype=float)
-    return np.pi - np.mod(np.pi - a, 2 * np.pi)
 
 
 def position_errors(ref: np.ndarray, est: np.ndarray) -> np.ndarray:

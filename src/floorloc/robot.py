@@ -16,6 +16,12 @@ import numpy as np
 GRAVITY = 9.80665
 
 
+def wrap_angle(a):
+    """Angles [rad] -> the same angles in (-pi, pi] (pi stays pi, -pi becomes pi)."""
+    a = np.asarray(a, dtype=float)
+    return np.pi - np.mod(np.pi - a, 2 * np.pi)
+
+
 def wheel_loads(mass: float, wheels: np.ndarray, center_of_mass: np.ndarray) -> np.ndarray:
     """Static vertical load on each wheel [N], positive pressing down.
 

@@ -14,14 +14,7 @@ import numba
 import numpy as np
 
 from floorloc.floor import Floor
-
-TWO_PI = 2.0 * np.pi
-
-
-def wrap_angle(a):
-    """Angles wrapped to [-pi, pi)."""
-    return (np.asarray(a) + np.pi) % TWO_PI - np.pi
-
+from floorloc.robot import wrap_angle  # noqa: F401  (re-exported for the filters)
 
 @dataclass(frozen=True)
 class ControlledMotion:

@@ -40,6 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from floorloc.errors import RecordingError
+from floorloc.robot import wrap_angle
 
 log = logging.getLogger(__name__)
 
@@ -276,12 +277,6 @@ def write_waypoints(path: str | os.PathLike, waypoints: np.ndarray) -> None:
 
 
 # ----------------------------------------------------------------------------- helpers
-
-
-def wrap_angle(theta):
-    """Angles [rad] -> the same angles in (−π, π]."""
-    w = np.remainder(np.asarray(theta, dtype=float) + np.pi, 2 * np.pi) - np.pi
-    return np.where(w <= -np.pi, w + 2 * np.pi, w)
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> None:
