@@ -1,4 +1,4 @@
-"""Speed of the floor model: the batch evaluator against the paper's per-pose FEM solve.
+"""Speed: the batch evaluator against the paper's per-pose FEM solve, and a full particle-filter step.
 
     python benchmarks/bench_floor.py [--poses N] [--json]
 
@@ -6,6 +6,7 @@ One process, one core, the same poses of examples/paper_sim.toml for both:
   * batch evaluator: exact influence fields (reciprocity), numba kernel;
   * per-pose solve: the paper's approach at its best, K factorized once,
     then per pose the consistent load vector, one back-solve, the readings;
+a full filter step of 10^5 particles (predict, likelihood, resample, estimate),
 and the time to precompute the influence field of a 100 x 100-element plate
 with 9 sensors (assembly, factorization, 9 solves, per-element coefficients).
 """
@@ -22,29 +23,14 @@ import json  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-import numpy as np  # noqa: E402
 
 from floorloc.config import load_config, parse_config  # noqa: E402
 from floorloc.floor import Floor  # noqa: E402
 from floorloc.plate.influence import InfluenceField  # noqa: E402
 from floorloc.plate.model import PlateModel  # noqa: E402
+from floorloc.speed import best_of, measure  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def best_of(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
-
-
-def random_poses(rng, n, floor: Floor) -> np.ndarray:
-    lx, ly = floor.cfg.plate.size
-    reach = np.hypot(*np.abs(floor.robot.wheels).max(axis=0))
-    return np.column_stack([rng.uniform(reach, lx - reach, n), rng.uniform(reach, ly - reach, n), rng.uniform(-np.pi, np.pi, n)])
 
 
 def plate_100x100() -> dict:
@@ -62,28 +48,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--poses", type=int, default=1_000_000, help="poses for the batch evaluator")
     ap.add_argument("--solves", type=int, default=2_000, help="poses for the per-pose solve")
+    ap.add_argument("--particles", type=int, default=100_000, help="particles for the filter step")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
 
     floor = Floor(load_config(ROOT / "examples" / "paper_sim.toml"), use_cache=False)
-    rng = np.random.default_rng(0)
-    poses = random_poses(rng, args.poses, floor)
-    out = np.empty((len(poses), len(floor.sensor_ids)))
-    floor.pose_readings(poses[:100], out=out[:100])  # JIT compile outside the timing
-    t_batch = best_of(lambda: floor.pose_readings(poses, out=out), 5)
-
-    model, robot = floor.model, floor.robot
-    model.factor  # factorize once, outside the timing: the per-pose approach's best case
-    few = poses[: args.solves]
-    wheels = robot.wheel_positions(few)
-
-    def per_pose():
-        return np.array([model.readings(model.solve_loads(w, robot.loads)) for w in wheels])
-
-    t_solve = best_of(per_pose, 3)
-    direct = per_pose()
-    agree = float(np.abs(direct - out[: len(few)]).max() / np.abs(direct).max())
-
+    r = measure(floor, poses=args.poses, solves=args.solves, particles=args.particles)
     cfg100 = parse_config(plate_100x100())
 
     def precompute():
@@ -95,14 +65,8 @@ def main() -> None:
 
     result = {
         "config": "examples/paper_sim.toml",
-        "elements": model.mesh.n_elements,
-        "dofs": int(model.mesh.n_dofs),
-        "sensors": len(floor.sensor_ids),
-        "wheels": len(robot.wheels),
-        "influence_poses_per_s": args.poses / t_batch,
-        "fem_poses_per_s": len(few) / t_solve,
-        "speedup": (args.poses / t_batch) / (len(few) / t_solve),
-        "max_rel_difference": agree,
+        "dofs": int(floor.model.mesh.n_dofs),
+        **r,
         "precompute_100x100_s": t_pre,
         "precompute_100x100_elements": m100.mesh.n_elements,
         "precompute_100x100_dofs": int(m100.mesh.n_dofs),
@@ -114,7 +78,9 @@ def main() -> None:
           f"{result['sensors']} sensors, {result['wheels']} wheels; one core")
     print(f"batch evaluator (influence fields): {result['influence_poses_per_s']:>12,.0f} poses/s")
     print(f"per-pose FEM solve (K factorized once): {result['fem_poses_per_s']:>8,.0f} poses/s")
-    print(f"speedup: {result['speedup']:,.0f}x; largest difference {agree:.1e} (relative)")
+    print(f"speedup: {result['speedup']:,.0f}x; largest difference {result['max_rel_difference']:.1e} (relative)")
+    print(f"particle filter step (predict, likelihood, resample, estimate), {result['particles']:,} particles: "
+          f"{result['filter_ms_per_step']:.1f} ms = {result['particle_steps_per_s']:,.0f} particle-steps/s")
     print(f"influence field of a {m100.mesh.nx} x {m100.mesh.ny}-element plate ({result['precompute_100x100_dofs']:,} DOFs), "
           f"9 sensors: {t_pre:.3f} s")
 

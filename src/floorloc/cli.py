@@ -238,12 +238,11 @@ def demo(config, trajectory, duration, seed, out):
             summaries[method] = evaluation_summary(run.t, run.truth, traj.t, traj.poses, cfg, run.t, run.controls)
 
     table = Table(title="Localization on the same run (truth simulated; mm, degrees, s)", title_justify="left")
-    for col in ("method", "RMSE", "median", "max", "heading", "conv. [s]", "RMSE conv.", "/PCRB"):
-        table.add_column(col, justify="left" if col == "method" else "right", no_wrap=True)
+    for col in ("method", "RMSE", "max", "heading", "conv. at", "RMSE conv.", "/PCRB"):
+        table.add_column(col, justify="left" if col == "method" else "right", no_wrap=True, min_width=6)
     for method, s in summaries.items():
         table.add_row(
-            method, _mm(s["position_rmse"]), _mm(s["position_median"]), _mm(s["position_max"]),
-            f"{np.rad2deg(s['heading_rmse']):.3g}",
+            method, _mm(s["position_rmse"]), _mm(s["position_max"]), f"{np.rad2deg(s['heading_rmse']):.3g}",
             "never" if s["time_to_converge"] is None else f"{s['time_to_converge']:.2f}",
             _mm(s.get("position_rmse_converged")),
             "-" if s.get("rmse_over_pcrb") is None else f"{s['rmse_over_pcrb']:.2f}",
