@@ -52,8 +52,7 @@ def one_seed(args) -> dict:
     rng = np.random.default_rng(seed)
     kidnap = duration / 2 if scenario == "kidnap" else None
     run = simulate(floor, "figure8", duration, rng=rng, realistic=scenario == "realistic", kidnap_time=kidnap)
-    dt = np.diff(run.t, prepend=run.t[0] - np.median(np.diff(run.t)))
-    bound = ev.position_bound(ev.pcrb(floor, run.truth, run.controls, dt, cfg.motion.velocity_noise,
+    bound = ev.position_bound(ev.pcrb(floor, run.truth, run.controls, ev.frame_intervals(run.t), cfg.motion.velocity_noise,
                                       cfg.motion.yaw_rate_noise))
     controls = None if scenario == "no-controls" else run.controls
     out = {"seed": seed}

@@ -43,7 +43,7 @@ def test_tare_and_scales_recover_the_board(cfg):
         newtons = floor.field.point_readings(np.array([[pos]]), np.array([[2.0 * GRAVITY]]))[0]
         counts = truth.to_counts(newtons + rng.normal(0, 0.02 / np.sqrt(40), 9), 9)[0]
         placements.append(Placement(2.0, pos, counts))
-    scales, residual = fit_scales(cfg, offsets, placements, truth.channels)
+    scales, residual = fit_scales(floor, offsets, placements, truth.channels)
     assert scales == pytest.approx(truth.scales, rel=2e-3)
     assert offsets == pytest.approx(truth.offsets, abs=250)  # 4 sigma of a 40-frame mean
     assert residual < 0.05

@@ -291,7 +291,7 @@ def test_standing_still_bound_is_positive_and_below_the_centre_of_pressure_floor
     H = ev.measurement_jacobians(floor, truth[:1])[0]
     info_z = H.T @ np.diag(floor.noise_std**-2) @ H
     Q = ev.process_noise(DT, cfg.motion.velocity_noise, cfg.motion.yaw_rate_noise)[0]
-    single = np.linalg.inv(info_z)
+    single = np.linalg.inv(info_z + ev.uniform_prior_information(floor))  # the start's prior is uniform
     floor_bound = np.linalg.inv(np.linalg.inv(Q) + info_z)
     np.testing.assert_allclose(P[0], single, rtol=1e-10, atol=1e-12 * np.abs(single).max())
     assert np.linalg.eigvalsh(single - P[-1]).min() > 0
@@ -303,9 +303,10 @@ def test_bound_falls_with_the_sensor_noise(paper):
     quiet_cfg = cfg.model_copy(update={"sensors": tuple(s.model_copy(update={"noise_std": 0.01}) for s in cfg.sensors)})
     quiet = Floor(quiet_cfg, use_cache=False)
     truth, controls = standing([0.55, 0.62, 0.4], T=100)
-    P = ev.pcrb(floor, truth, controls, DT, 0.02, 0.2)
-    Pq = ev.pcrb(quiet, truth, controls, DT, 0.02, 0.2)
-    np.testing.assert_allclose(Pq[0], P[0] / 4, rtol=1e-10)  # one measurement: P scales with sigma^2
+    none = np.zeros((3, 3))  # no prior, so that one measurement's P scales exactly with sigma^2
+    P = ev.pcrb(floor, truth, controls, DT, 0.02, 0.2, prior_information=none)
+    Pq = ev.pcrb(quiet, truth, controls, DT, 0.02, 0.2, prior_information=none)
+    np.testing.assert_allclose(Pq[0], P[0] / 4, rtol=1e-10)
     assert (ev.position_bound(Pq) < ev.position_bound(P)).all()
     assert (ev.heading_bound(Pq) < ev.heading_bound(P)).all()
     assert ev.position_bound(Pq)[-1] < 0.6 * ev.position_bound(P)[-1]
@@ -387,19 +388,17 @@ def test_rmse_over_pcrb():
         ev.rmse_over_pcrb(err, bound, np.zeros(4, dtype=bool))
 
 
-# ----------------------------------------------------------------------------- table
+def test_bound_on_a_floor_whose_first_frame_shows_no_heading():
+    # 2 x 2 cells, the figure-8 starting at the centre: the first frame has no heading information,
+    # which made J_0 singular; the uniform prior keeps the bound finite.
+    from floorloc.sim import simulate
 
-
-def test_comparison_table_rows_in_display_units():
-    pos, head = converging(30)
-    pf = {**ev.summarize(T10, pos, head), "rmse_over_pcrb": 1.7}
-    dr = ev.summarize(T10, np.full(100, 0.05), np.zeros(100))
-    rows = ev.comparison_table({"particle filter": pf, "dead reckoning": dr})
-    assert [r["method"] for r in rows] == ["particle filter", "dead reckoning"]
-    assert rows[0]["pos RMSE conv. [mm]"] == pytest.approx(2.0)
-    assert rows[0]["heading RMSE conv. [deg]"] == pytest.approx(1.0)
-    assert rows[0]["converged after [s]"] == pytest.approx(3.0)
-    assert rows[0]["RMSE / PCRB"] == 1.7
-    assert rows[1]["pos max [mm]"] == pytest.approx(50.0)
-    assert rows[1]["converged after [s]"] is None and rows[1]["RMSE / PCRB"] is None
-    json.dumps(rows, allow_nan=False)
+    cfg = load_config(EXAMPLES / "paper_real.toml")
+    floor = Floor(cfg)
+    run = simulate(floor, "figure8", 5.0, rng=np.random.default_rng(0))
+    H0 = ev.measurement_jacobians(floor, run.truth[:1])[0]
+    assert np.linalg.eigvalsh(H0.T @ H0).min() < 1e-9 * np.linalg.eigvalsh(H0.T @ H0).max()  # singular alone
+    P = ev.pcrb(floor, run.truth, run.controls, 0.05, cfg.motion.velocity_noise, cfg.motion.yaw_rate_noise)
+    assert np.isfinite(P).all()
+    assert ev.heading_bound(P)[0] == pytest.approx(np.pi / np.sqrt(3), rel=1e-2)  # the prior's, at the start
+    assert ev.position_bound(P)[-1] < 1e-3

@@ -40,8 +40,7 @@ def test_pf_converges_from_a_uniform_start_and_tracks_near_the_bound(floor, seed
     k = converged_index(run, pos, head)
     assert k is not None and run.t[k] <= 3.0
     cfg = floor.cfg
-    dt = np.diff(run.t, prepend=run.t[0] - 0.05)
-    bound = ev.position_bound(ev.pcrb(floor, run.truth, run.controls, dt, cfg.motion.velocity_noise,
+    bound = ev.position_bound(ev.pcrb(floor, run.truth, run.controls, ev.frame_intervals(run.t), cfg.motion.velocity_noise,
                                       cfg.motion.yaw_rate_noise))
     # One short run is noisy; the 100-seed benchmark measures the ratio itself (README).
     assert ev.rmse_over_pcrb(pos, bound, np.arange(len(pos)) >= k) < 1.5
@@ -129,3 +128,32 @@ def test_controls_are_matched_to_frames_by_time():
     assert controls_for_frames(t + 0.01, t, u)[:, 0] == pytest.approx(np.arange(5.0))
     with pytest.raises(FloorlocError, match="no command within half a frame of frame 5"):
         controls_for_frames(np.arange(6) * 0.05, t, u)
+
+
+def test_latency_moves_the_estimate_by_the_command_of_the_frame(floor):
+    # Readings that lag by L show the robot L ago; the reported pose moves on by row k's command.
+    run = sim(floor, 0, duration=2.0)
+    plain = localize(floor, run.t, run.readings, run.controls, method="ekf", options=Options(initial_pose=tuple(run.truth[0])))
+    late = localize(floor, run.t, run.readings, run.controls, method="ekf",
+                    options=Options(initial_pose=tuple(run.truth[0]), latency=0.01))
+    k = 30
+    v, w = run.controls[k]
+    th = plain.poses[k, 2]
+    assert late.poses[k, :2] - plain.poses[k, :2] == pytest.approx([v * np.cos(th) * 0.01, v * np.sin(th) * 0.01], abs=1e-12)
+    assert late.poses[k, 2] - th == pytest.approx(w * 0.01, abs=1e-12)
+
+
+def test_bad_starts_and_empty_recordings_are_refused(floor):
+    run = sim(floor, 0, duration=0.5)
+    with pytest.raises(FloorlocError, match="no frames"):
+        localize(floor, run.t[:0], run.readings[:0], None)
+    with pytest.raises(FloorlocError, match=r"robot.wheels\[0\] is at"):
+        localize(floor, run.t, run.readings, run.controls, method="ekf", options=Options(initial_pose=(5.0, 5.0, 0.0)))
+    data = floor.cfg.model_dump()
+    data.pop("robot")
+    from floorloc.config import parse_config
+
+    with pytest.raises(FloorlocError, match=r"no \[robot\] section"):
+        localize(Floor(parse_config(data)), run.t, run.readings, run.controls, method="cop")
+    with pytest.raises(FloorlocError, match="carry no load"):
+        localize(floor, run.t, np.zeros_like(run.readings), run.controls, method="cop")

@@ -148,13 +148,15 @@ class Placement:
     counts: np.ndarray
 
 
-def fit_scales(cfg: FloorConfig, offsets: np.ndarray, placements: Sequence[Placement], channels: np.ndarray,
-               floor=None) -> tuple[np.ndarray, float]:
-    """Scales (S,) [counts/N] of the config's load cells from known placements; and the rms residual [N].
+def fit_scales(floor, offsets: np.ndarray, placements: Sequence[Placement], channels: np.ndarray
+               ) -> tuple[np.ndarray, float]:
+    """Scales (S,) [counts/N] of the floor's load cells from known placements; and the rms residual [N].
 
-    With every support a load cell: least squares on sum_i (c_pi - o_i) / scale_i = m_p g (statics, no
-    model).  Otherwise each channel is fitted to the floor model's predicted reading (``floor`` needed).
+    floor: a ``floorloc.floor.Floor``.  With every support a load cell: least squares on
+    sum_i (c_pi - o_i) / scale_i = m_p g (statics, no model).  Otherwise each channel is fitted to
+    the floor model's predicted reading for each placement.
     """
+    cfg = floor.cfg
     cells = [i for i, s in enumerate(cfg.sensors) if s.kind == "load_cell"]
     if len(cells) != len(cfg.sensors):
         raise FloorlocError("calibration: stress sensors cannot be calibrated with masses here")
@@ -162,17 +164,13 @@ def fit_scales(cfg: FloorConfig, offsets: np.ndarray, placements: Sequence[Place
         raise FloorlocError(f"calibration: need at least {len(cells)} placements (got {len(placements)})")
     net = np.array([np.asarray(p.counts, dtype=float)[channels] - offsets for p in placements])  # (P, S)
     weight = np.array([p.mass * GRAVITY for p in placements])
-    edges = cfg.plate.edges
-    statics_exact = not cfg.supports and all(getattr(edges, e) == "free" for e in ("left", "right", "bottom", "top"))
-    if statics_exact:
+    if floor.statics_exact:
         inv, *_ = np.linalg.lstsq(net, weight, rcond=None)
         if np.any(~np.isfinite(inv)) or np.any(np.abs(inv) < 1e-15):
             raise FloorlocError("calibration: placements do not determine every channel's scale")
         scales = 1.0 / inv
         residual = float(np.sqrt(np.mean((net @ inv - weight) ** 2)))
         return scales, residual
-    if floor is None:
-        raise FloorlocError("calibration: this floor stands on plain supports; the floor model is needed")
     pts = np.array([[p.position] for p in placements])
     predicted = floor.field.point_readings(pts, weight[:, None])  # (P, S) [N]
     scales = np.sum(net * predicted, axis=0) / np.sum(predicted**2, axis=0)

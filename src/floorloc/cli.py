@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 import time
 from importlib import resources
 from pathlib import Path
@@ -211,6 +210,7 @@ DEMO_METHODS = ("pf", "pf-paper", "ekf", "dead-reckoning", "cop")
               show_default=True, help="Folder for the recording and the figures.")
 def demo(config, trajectory, duration, seed, out):
     """The paper's experiment: simulate, localize with every method, compare, and draw Figs. 3-6."""
+    from floorloc import evaluation as ev
     from floorloc import plots
     from floorloc.localization import localize as run_localize
     from floorloc.sim import simulate as run_sim
@@ -221,10 +221,8 @@ def demo(config, trajectory, duration, seed, out):
     console = Console()
     kind, waypoints = _trajectory(trajectory)
     run = run_sim(fl, kind, duration, rng=np.random.default_rng(seed), waypoints=waypoints)
-    out.mkdir(parents=True, exist_ok=True)
-    write_run(run, out / "run")
     console.print(f"[bold]{cfg.name or 'floor'}[/]: simulated {duration:g} s of a {kind} at "
-                  f"{1 / np.median(np.diff(run.t)):.0f} Hz, seed {seed} -> {out / 'run'}/")
+                  f"{1 / np.median(np.diff(run.t)):.0f} Hz, seed {seed}")
 
     snapshot_frames = (0, 1, 3, 10, 40)
     results, summaries = {}, {}
@@ -235,7 +233,8 @@ def demo(config, trajectory, duration, seed, out):
                                 snapshot_frames=snapshot_frames if method.startswith("pf") else (),
                                 progress=lambda k: bar.advance(task))
             results[method] = traj
-            summaries[method] = evaluation_summary(run.t, run.truth, traj.t, traj.poses, cfg, run.t, run.controls)
+            summaries[method] = ev.evaluate_trajectory(run.t, run.truth, traj.t, traj.poses, floor=fl,
+                                                       controls=run.controls, motion_start=float(run.t[0]))
 
     table = Table(title="Localization on the same run (truth simulated; mm, degrees, s)", title_justify="left")
     for col in ("method", "RMSE", "max", "heading", "conv. at", "RMSE conv.", "/PCRB"):
@@ -252,8 +251,7 @@ def demo(config, trajectory, duration, seed, out):
     if bound is not None:
         console.print(f"posterior Cramér-Rao bound on position (RMS over the run): {_mm(bound)} mm")
 
-    from floorloc import evaluation as ev
-
+    out.mkdir(parents=True, exist_ok=True)
     pose = tuple(run.truth[len(run.t) // 2])
     points, forces, d, readings = floor_readings(fl, [], pose)
     _write_plot(fl, d, points, forces, readings, out / "stress.png", pose)
@@ -264,11 +262,12 @@ def demo(config, trajectory, duration, seed, out):
     plots.trajectory_figure(cfg, run.truth, {m: r.poses for m, r in results.items() if m != "dead-reckoning"} |
                             {"dead-reckoning": results["dead-reckoning"].poses}, out / "trajectory.png")
     errors = {m: ev.position_errors(run.truth, r.poses) for m, r in results.items()}
-    pbound = ev.position_bound(ev.pcrb(fl, run.truth, run.controls, np.diff(run.t, prepend=run.t[0] - np.median(np.diff(run.t))),
+    pbound = ev.position_bound(ev.pcrb(fl, run.truth, run.controls, ev.frame_intervals(run.t),
                                        cfg.motion.velocity_noise, cfg.motion.yaw_rate_noise))
     plots.error_figure(run.t, errors, out / "errors.png", bound=pbound)
+    write_run(run, out / "run")  # last, so a failure above leaves no half-made demo folder
     console.print(f"figures: {out / 'stress.png'} (Fig. 3), {out / 'particles.png'} (Fig. 4), "
-                  f"{out / 'trajectory.png'} (Fig. 5), {out / 'errors.png'} (Fig. 6)")
+                  f"{out / 'trajectory.png'} (Fig. 5), {out / 'errors.png'} (Fig. 6); the run: {out / 'run'}/")
 
 
 def _mm(value) -> str:
@@ -285,6 +284,28 @@ def _options(particles=None, resampling=None, resample_threshold=None, recovery=
     return Options(particles=particles, resampling=resampling, resample_threshold=resample_threshold,
                    recovery=recovery, top_k=top_k, initial_pose=initial_pose, velocity_noise=velocity_noise,
                    yaw_rate_noise=yaw_rate_noise, latency=latency)
+
+
+class _LazyProgress:
+    """A progress bar that appears with the first frame: an error before it prints nothing but the error."""
+
+    def __init__(self, total: int, label: str):
+        self.total, self.label, self.bar, self.task = total, label, None, None
+
+    def __enter__(self):
+        return self.advance
+
+    def advance(self, k: int) -> None:
+        if self.bar is None:
+            self.bar = _progress(self.total, self.label)
+            self.bar.__enter__()
+            self.task = self.bar.add_task(self.label, total=self.total)
+        self.bar.advance(self.task)
+
+    def __exit__(self, *exc):
+        if self.bar is not None:
+            self.bar.__exit__(*exc)
+        return False
 
 
 def _progress(total: int, label: str):
@@ -330,10 +351,8 @@ def localize(config, frames, controls, method, particles, seed, resampling, resa
                     yaw_rate_noise, latency)
     fl = Floor(cfg)
     t0 = time.perf_counter()
-    with _progress(len(rec.t), f"{method}") as bar:
-        task = bar.add_task(method, total=len(rec.t))
-        traj = run_localize(fl, rec.t, rec.readings, u, method=method, seed=seed, options=opts,
-                            progress=lambda k: bar.advance(task))
+    with _LazyProgress(len(rec.t), method) as advance:
+        traj = run_localize(fl, rec.t, rec.readings, u, method=method, seed=seed, options=opts, progress=advance)
     elapsed = time.perf_counter() - t0
     write_tum(out, traj.t, traj.poses, header_comment=f"floorloc {__version__} localize --method {method} --seed {seed}")
     click.echo(f"{method}: {len(traj.t)} frames in {elapsed:.2f} s ({1e3 * elapsed / max(1, len(traj.t)):.2f} ms/frame), "
@@ -343,39 +362,20 @@ def localize(config, frames, controls, method, particles, seed, resampling, resa
 # ----------------------------------------------------------------------------- evaluate
 
 
-def evaluation_summary(t_gt, gt, t_est, est, cfg: FloorConfig | None = None, t_u=None, u_rows=None, max_dt=0.01,
-                       offset=0.0) -> dict:
-    """The error summary of an estimate, with the PCRB and RMSE / PCRB when a config and controls are given."""
-    from floorloc import evaluation as ev
-    from floorloc.localization import controls_for_frames
-
-    i_ref, i_est = ev.associate(t_gt, t_est, max_dt=max_dt, offset=offset)
-    t = t_gt[i_ref]
-    pos, head = ev.position_errors(gt[i_ref], est[i_est]), ev.heading_errors(gt[i_ref], est[i_est])
-    summary = ev.summarize(t, pos, head, motion_start=float(t_gt[0]))
-    if cfg is not None and t_u is not None:
-        if cfg.motion is None:
-            raise FloorlocError(f"--config: no [motion] section, which the PCRB needs")
-        u = controls_for_frames(t_gt, t_u, u_rows)
-        dt = np.diff(t_gt, prepend=t_gt[0] - np.median(np.diff(t_gt)))
-        bound = ev.position_bound(ev.pcrb(Floor(cfg), gt, u, dt, cfg.motion.velocity_noise, cfg.motion.yaw_rate_noise))
-        summary["pcrb_position_rms"] = float(np.sqrt(np.mean(bound**2)))
-        if summary.get("converged_at") is not None:
-            mask = t >= summary["converged_at"]
-            summary["rmse_over_pcrb"] = float(ev.rmse_over_pcrb(pos, bound[i_ref], mask))
-            summary["pcrb_position_rms_converged"] = float(np.sqrt(np.mean(bound[i_ref][mask] ** 2)))
-    return summary
-
-
 @cli.command()
 @click.option("--gt", "gt_path", required=True, help="Ground-truth trajectory (TUM).")
 @click.option("--est", "est_path", required=True, help="Estimated trajectory (TUM).")
 @click.option("--config", help="Floor config: with --controls, adds the posterior Cramér-Rao bound.")
 @click.option("--controls", help="controls.csv of the run (for the PCRB).")
-@click.option("--max-dt", type=float, default=0.01, show_default=True, help="Largest timestamp gap to match [s].")
-@click.option("--offset", type=float, default=0.0, show_default=True, help="Added to the estimate's timestamps [s].")
+@click.option("--max-dt", type=click.FloatRange(min=0, min_open=True), default=0.01, show_default=True,
+              help="Largest timestamp gap to match [s].")
+@click.option("--offset", type=click.FloatRange(-1e9, 1e9), default=0.0, show_default=True,
+              help="Added to the estimate's timestamps [s].")
+@click.option("--align", is_flag=True, help="Estimate the clock offset between the two (camera vs board) first.")
+@click.option("--plot", "plot_dir", type=click.Path(file_okay=False, path_type=Path),
+              help="Write trajectory.png and errors.png (truth against estimate) here.")
 @click.option("--json", "as_json", is_flag=True)
-def evaluate(gt_path, est_path, config, controls, max_dt, offset, as_json):
+def evaluate(gt_path, est_path, config, controls, max_dt, offset, align, plot_dir, as_json):
     """Errors of an estimated trajectory against the ground truth: RMSE, mean, median, max, heading, convergence."""
     from floorloc.io.recordings import read_controls, read_tum
 
@@ -385,7 +385,22 @@ def evaluate(gt_path, est_path, config, controls, max_dt, offset, as_json):
     t_est, est = read_tum(est_path)
     cfg = load_config(config) if config else None
     t_u, u_rows = read_controls(controls) if controls else (None, None)
-    summary = evaluation_summary(t_gt, gt, t_est, est, cfg, t_u, u_rows, max_dt, offset)
+    if align:
+        from floorloc.groundtruth import estimate_time_offset
+
+        found, _ = estimate_time_offset(t_gt, gt, t_est, est)
+        offset += found
+    from floorloc import evaluation as ev
+    from floorloc.localization import controls_for_frames
+
+    bound_floor = Floor(cfg) if cfg is not None else None
+    u = controls_for_frames(t_gt, t_u, u_rows) if t_u is not None else None
+    summary = ev.evaluate_trajectory(t_gt, gt, t_est, est, max_dt, offset, floor=bound_floor, controls=u,
+                                     motion_start=float(t_gt[0]))
+    if align:
+        summary["time_offset"] = offset
+    if plot_dir:
+        _evaluation_plots(t_gt, gt, t_est, est, offset, max_dt, plot_dir, cfg)
     if as_json:
         click.echo(json.dumps(summary))
         return
@@ -395,6 +410,18 @@ def evaluate(gt_path, est_path, config, controls, max_dt, offset, as_json):
     for key, value in summary.items():
         table.add_row(key, _fmt_value(key, value))
     Console().print(table)
+
+
+def _evaluation_plots(t_gt, gt, t_est, est, offset, max_dt, plot_dir: Path, cfg) -> None:
+    """The paper's Figs. 8 and 9 for a run: trajectories, and the position error over time."""
+    from floorloc import evaluation as ev
+    from floorloc import plots
+
+    i_ref, i_est = ev.associate(t_gt, t_est, max_dt=max_dt, offset=offset)
+    plot_dir.mkdir(parents=True, exist_ok=True)
+    plots.trajectory_figure(cfg, gt[i_ref], {"estimate": est[i_est]}, plot_dir / "trajectory.png")
+    plots.error_figure(t_gt[i_ref] - t_gt[i_ref][0], {"estimate": ev.position_errors(gt[i_ref], est[i_est])},
+                       plot_dir / "errors.png")
 
 
 def _fmt_value(key: str, value) -> str:

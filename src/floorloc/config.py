@@ -114,7 +114,7 @@ RESAMPLING_SCHEMES = ("systematic", "stratified", "residual", "multinomial")
 class Filter(_Frozen):
     """Particle filter settings; every one can be overridden on the command line."""
 
-    particles: int = Field(default=10_000, gt=0)
+    particles: int = Field(default=10_000, ge=2)
     resampling: Literal["systematic", "stratified", "residual", "multinomial"] = "systematic"
     resample_threshold: float = Field(default=0.5, gt=0, le=1, description="resample when ESS < this * N")
     recovery: bool = True

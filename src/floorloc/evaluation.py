@@ -11,13 +11,11 @@ Four parts, all pure functions over arrays (numpy and scipy only, no plotting):
   for the paper's motion model (eqs 18-20) and the floor as the measurement model: a lower
   bound on the mean-square error of any estimator of the pose, step by step.
 
-``comparison_table`` turns summaries of several methods into rows for the CLI to print.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -61,7 +59,7 @@ def associate(
     t_ref = _times(t_ref, "reference")
     t_est = _times(t_est, "estimate")
     if not (max_dt >= 0 and math.isfinite(max_dt)):
-        raise ValueError(f"max_dt must be a finite number >= 0 (got {max_dt!r})")
+        raise FloorlocError(f"max_dt must be a finite number >= 0 (got {max_dt!r})")
     shifted = t_est + float(offset)
     order = np.argsort(shifted, kind="stable")
     s = shifted[order]
@@ -249,12 +247,18 @@ def evaluate_trajectory(
     est: np.ndarray,
     max_dt: float = DEFAULT_MAX_DT,
     offset: float = 0.0,
+    floor: "Floor | None" = None,
+    controls: np.ndarray | None = None,
     **summary_options,
 ) -> dict:
-    """Match, compute the errors and summarize: what ``floorloc evaluate`` reports per method.
+    """Match, compute the errors and summarize: what ``floorloc evaluate`` reports.
 
     t_ref (N,), ref (N, 3); t_est (M,), est (M, 3) [s; m, m, rad]; max_dt, offset as in
     ``associate``; summary_options go to ``summarize`` (motion_start is on the reference clock).
+    With the floor (its config's [motion] noise) and the run's controls (N, 2), one row per
+    reference pose, the reference is taken as a simulated truth and the PCRB is added:
+    ``pcrb_position_rms`` over the run, and over the converged samples
+    ``pcrb_position_rms_converged`` and ``rmse_over_pcrb``.
     Returns ``summarize``'s dict plus ``n_reference`` and ``n_estimate`` (poses given).
     """
     ref = np.asarray(ref, dtype=float).reshape(-1, 3)
@@ -263,10 +267,29 @@ def evaluate_trajectory(
     if t_ref.shape != ref.shape[:1] or t_est.shape != est.shape[:1]:
         raise ValueError("one timestamp per pose")
     i_ref, i_est = associate(t_ref, t_est, max_dt, offset)
-    summary = summarize(
-        t_ref[i_ref], position_errors(ref[i_ref], est[i_est]), heading_errors(ref[i_ref], est[i_est]), **summary_options
-    )
-    return {**summary, "n_reference": int(t_ref.size), "n_estimate": int(t_est.size)}
+    pos = position_errors(ref[i_ref], est[i_est])
+    summary = summarize(t_ref[i_ref], pos, heading_errors(ref[i_ref], est[i_est]), **summary_options)
+    out = {**summary, "n_reference": int(t_ref.size), "n_estimate": int(t_est.size)}
+    if floor is None:
+        return out
+    motion = floor.cfg.motion
+    if motion is None:
+        raise FloorlocError("the config has no [motion] section, which the PCRB needs")
+    bound = position_bound(pcrb(floor, ref, controls, frame_intervals(t_ref), motion.velocity_noise,
+                                motion.yaw_rate_noise))[i_ref]
+    out["pcrb_position_rms"] = float(np.sqrt(np.mean(bound**2)))
+    if summary["converged_at"] is not None:
+        mask = t_ref[i_ref] >= summary["converged_at"]
+        out["rmse_over_pcrb"] = float(rmse_over_pcrb(pos, bound, mask))
+        out["pcrb_position_rms_converged"] = float(np.sqrt(np.mean(bound[mask] ** 2)))
+    return out
+
+
+def frame_intervals(t: np.ndarray) -> np.ndarray:
+    """dt (T,) [s] between frames at times t (T,); the first is the median interval (0.05 s for one frame)."""
+    t = np.asarray(t, dtype=float)
+    first = np.median(np.diff(t)) if len(t) > 1 else 0.05
+    return np.diff(t, prepend=t[0] - first)
 
 
 # ----------------------------------------------------------------------------- the PCRB
@@ -404,17 +427,20 @@ def pcrb(
     motion from step k-1 to k (row 0 unused); dt (T,) [s] (row 0 unused) or one float;
     velocity_noise, yaw_rate_noise: sigma_v [m/s], sigma_omega [rad/s] of eqs 18-20 (the
     config's ``[motion]``); prior_information (3, 3): information about x_0 beyond its
-    measurement (default none); step: the Jacobian's finite-difference steps.
+    measurement (default: that of the filters' uniform start, ``uniform_prior_information``);
+    step: the Jacobian's finite-difference steps.
     -> P (T, 3, 3) [m^2, m^2, rad^2]: E[(x_hat_k - x_k)(x_hat_k - x_k)^T] >= P_k for any
     unbiased estimator of x_k from the measurements z_0..z_k and the controls.
 
     Approximations: the expectations over the true state in D11, D12 and D22 are evaluated
     at the given truth (F and H along the trajectory), the usual bound "for a given truth"
     rather than the average over all trajectories the process could produce; H by central
-    differences of the exact FEM readings.  The filter starts uniform over the plate and the
-    heading, so J_0 is the first measurement's information H_0^T R^-1 H_0 alone (a uniform
-    prior has no Fisher information); a heading error is treated as a real number, which is
-    right once the bound is well below pi.
+    differences of the exact FEM readings.  The filters start uniform over the plate and the
+    heading, which has no Fisher information proper; J_0 is the first measurement's
+    information H_0^T R^-1 H_0 plus the inverse of the uniform prior's variance (L^2/12 per
+    axis, pi^2/3 for the heading): negligible whenever one frame pins the pose, and what keeps
+    J_0 invertible when it does not (a robot at the centre of a 2 x 2 grid shows no heading).
+    A heading error is treated as a real number, which is right once the bound is well below pi.
     """
     truth, controls, dt = _trajectory(truth, controls, dt)
     F = motion_jacobians(truth, controls, dt)
@@ -423,9 +449,16 @@ def pcrb(
     H = measurement_jacobians(floor, truth, step)
     R = np.diag(floor.noise_std.astype(float) ** 2)
     J0 = H[0].T @ np.linalg.solve(R, H[0])
-    if prior_information is not None:
-        J0 = J0 + np.asarray(prior_information, dtype=float).reshape(3, 3)
+    if prior_information is None:
+        prior_information = uniform_prior_information(floor)
+    J0 = J0 + np.asarray(prior_information, dtype=float).reshape(3, 3)
     return pcrb_recursion(F, Q, H, R, J0)
+
+
+def uniform_prior_information(floor: "Floor") -> np.ndarray:
+    """(3, 3) inverse variances of a pose uniform over the plate and the heading: 12/L^2 and 3/pi^2."""
+    lx, ly = floor.cfg.plate.size
+    return np.diag([12.0 / lx**2, 12.0 / ly**2, 3.0 / np.pi**2])
 
 
 def position_bound(P: np.ndarray) -> np.ndarray:
@@ -476,45 +509,3 @@ def _trajectory(truth, controls, dt) -> tuple[np.ndarray, np.ndarray, np.ndarray
         if not np.isfinite(a).all():
             raise FloorlocError(f"{name}: {int((~np.isfinite(a)).sum())} values are not finite numbers")
     return truth, controls, dt
-
-
-# ----------------------------------------------------------------------------- tables
-
-
-@dataclass(frozen=True)
-class Column:
-    """A column of the comparison table: a summary key, its header and the scale to the shown unit."""
-
-    key: str
-    header: str
-    scale: float = 1.0
-
-
-#: Position in mm, heading in degrees, times in s.
-TABLE_COLUMNS: tuple[Column, ...] = (
-    Column("position_rmse", "pos RMSE [mm]", 1e3),
-    Column("position_median", "pos median [mm]", 1e3),
-    Column("position_max", "pos max [mm]", 1e3),
-    Column("heading_rmse", "heading RMSE [deg]", 180 / math.pi),
-    Column("time_to_converge", "converged after [s]"),
-    Column("position_rmse_converged", "pos RMSE conv. [mm]", 1e3),
-    Column("heading_rmse_converged", "heading RMSE conv. [deg]", 180 / math.pi),
-    Column("rmse_over_pcrb", "RMSE / PCRB"),
-)
-
-
-def comparison_table(results: dict[str, dict], columns: tuple[Column, ...] = TABLE_COLUMNS) -> list[dict]:
-    """One row per method, in the given order: ``{"method": name, header: value, ...}``.
-
-    results: method name -> a ``summarize`` dict (any extra keys, e.g. ``rmse_over_pcrb``, are
-    used when a column names them).  Values are scaled to the column's unit; a missing key
-    or None (never converged) stays None.  Data only: the CLI formats and prints it.
-    """
-    rows = []
-    for method, summary in results.items():
-        row: dict = {"method": method}
-        for c in columns:
-            v = summary.get(c.key)
-            row[c.header] = None if v is None else float(v) * c.scale
-        rows.append(row)
-    return rows

@@ -54,6 +54,39 @@ class Floor:
         """poses (M, 3) [m, m, rad] -> (M, S) [N or Pa]; NaN rows where a wheel is off the plate."""
         return self.field.pose_readings(poses, self.robot.wheels, self.robot.loads, out=out)
 
+    @cached_property
+    def load_cells(self) -> np.ndarray:
+        """Indices (C,) of the load cells among the sensors."""
+        return np.array([i for i, s in enumerate(self.cfg.sensors) if s.kind == "load_cell"], dtype=int)
+
+    @cached_property
+    def load_cell_positions(self) -> np.ndarray:
+        """(C, 2) [m]."""
+        return np.array([self.cfg.sensors[i].position for i in self.load_cells], dtype=float).reshape(-1, 2)
+
+    @property
+    def statics_exact(self) -> bool:
+        """Every support is a load cell (free edges, no plain supports): then the cells' readings sum to the
+        load and their centroid is the load's centroid, whatever the plate does (REFERENCE.md section 2)."""
+        edges = self.cfg.plate.edges
+        free = all(getattr(edges, e) == "free" for e in ("left", "right", "bottom", "top"))
+        return free and not self.cfg.supports and len(self.load_cells) >= 3
+
+    def centre_of_pressure(self, z: np.ndarray) -> np.ndarray | None:
+        """The load cells' reading-weighted centroid (2,) [m] for readings z (S,); None if they carry nothing."""
+        r = np.asarray(z, dtype=float)[self.load_cells]
+        total = r.sum()
+        if not (np.isfinite(total) and total > 0):
+            return None
+        return r @ self.load_cell_positions / total
+
+    def origin_for_centre(self, centre, theta) -> np.ndarray:
+        """Body origins (n, 2) [m] that put the robot's centre of mass at ``centre`` (2,) with headings theta (n,)."""
+        th = np.atleast_1d(np.asarray(theta, dtype=float))
+        cx, cy = self.cfg.robot.center_of_mass
+        c, s = np.cos(th), np.sin(th)
+        return np.column_stack([centre[0] - (c * cx - s * cy), centre[1] - (s * cx + c * cy)])
+
     def check_pose(self, pose) -> None:
         """OffPlateError naming the first wheel off the plate at ``pose`` (3,)."""
         lx, ly = self.cfg.plate.size

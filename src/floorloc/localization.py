@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from floorloc.errors import FloorlocError
+from floorloc.evaluation import frame_intervals
 from floorloc.filters.baselines import CentreOfPressure, DeadReckoning
 from floorloc.filters.initialization import UniformInitializer, default_initializer, robot_bounds
 from floorloc.filters.kalman import ExtendedKalmanFilter
@@ -88,6 +89,7 @@ def make_estimator(method: str, floor: Floor, options: Options, with_controls: b
     """The object whose ``step(control, z, dt)`` is one frame of ``method``."""
     if method not in METHODS:
         raise FloorlocError(f"unknown method {method!r}, expected one of {', '.join(METHODS)}")
+    floor.robot  # every method needs the robot: FloorlocError here if the config has none
     fc = floor.cfg.filter
     motion = motion_model(floor, options, with_controls) if method != "cop" else None
     n = options.particles or fc.particles
@@ -112,11 +114,9 @@ def make_estimator(method: str, floor: Floor, options: Options, with_controls: b
         if not with_controls:
             raise FloorlocError("dead-reckoning needs the commands: give --controls")
         return DeadReckoning(motion, start.pose)
-    cells = np.array([i for i, s in enumerate(floor.cfg.sensors) if s.kind == "load_cell"], dtype=int)
-    if len(cells) < 3:
+    if len(floor.load_cells) < 3:
         raise FloorlocError("cop needs at least three load cells")
-    positions = np.array([floor.cfg.sensors[i].position for i in cells])
-    return CentreOfPressure(positions, cells, np.array(floor.cfg.robot.center_of_mass), start.pose)
+    return CentreOfPressure(floor, start.pose)
 
 
 @dataclass
@@ -145,20 +145,16 @@ def initial_guess(floor: Floor, z: np.ndarray, n_headings: int = 720) -> np.ndar
     The robot's half-turn symmetry makes theta and theta + pi near ties, so
     the scan picks either; the EKF inherits that.
     """
-    init = default_initializer(floor)
     meas = FloorMeasurement(floor)
     th = np.linspace(0.0, 2 * np.pi, n_headings, endpoint=False)
-    cop = init.centre_of_pressure(z) if hasattr(init, "centre_of_pressure") else None
+    cop = floor.centre_of_pressure(z) if floor.statics_exact else None
     if cop is None:
         lx, ly = floor.cfg.plate.size
         gx, gy = np.meshgrid(np.linspace(0, lx, 49), np.linspace(0, ly, 49))
         cand = np.column_stack([np.repeat(gx.ravel(), 36), np.repeat(gy.ravel(), 36),
                                 np.tile(np.linspace(0, 2 * np.pi, 36, endpoint=False), gx.size)])
         return cand[int(np.argmax(meas.log_likelihood(cand, z)))]
-    c = np.array(floor.cfg.robot.center_of_mass)
-    x = cop[0] - (np.cos(th) * c[0] - np.sin(th) * c[1])
-    y = cop[1] - (np.sin(th) * c[0] + np.cos(th) * c[1])
-    cand = np.column_stack([x, y, th])
+    cand = np.column_stack([floor.origin_for_centre(cop, th), th])
     return cand[int(np.argmax(meas.log_likelihood(cand, z)))]
 
 
@@ -183,7 +179,7 @@ def controls_for_frames(t_frames: np.ndarray, t_controls: np.ndarray, controls: 
 
 def run(estimator, t: np.ndarray, frames: np.ndarray, controls: np.ndarray | None) -> Iterator[Estimate]:
     """Step an estimator through frames (T, S) at times t (T,), yielding one Estimate per frame."""
-    dts = np.diff(t, prepend=t[0] - (np.median(np.diff(t)) if len(t) > 1 else 0.05))
+    dts = frame_intervals(t)
     for k in range(len(t)):
         yield estimator.step(None if controls is None else controls[k], frames[k], float(dts[k]))
 
@@ -206,6 +202,10 @@ def localize(
     own numpy Generator.  progress(k) is called after each frame; for a
     particle filter the particles after each of ``snapshot_frames`` are kept.
     """
+    if len(t) == 0:
+        raise FloorlocError("the recording has no frames")
+    if options.initial_pose is not None:
+        floor.check_pose(options.initial_pose)
     rng = np.random.default_rng(seed)
     est = make_estimator(method, floor, options, controls is not None, rng)
     poses = np.empty((len(t), 3))
@@ -217,8 +217,9 @@ def localize(
     for k, e in enumerate(run(est, t, frames, controls)):
         mean = e.mean
         if latency and motion is not None:
-            # The readings show the robot `latency` ago: report where it is at the frame's time.
-            u = None if controls is None else controls[min(k + 1, len(controls) - 1)]
+            # The readings show the robot `latency` ago: report where it is at the frame's time,
+            # moved on by the command of the interval that ends at this frame (row k).
+            u = None if controls is None else controls[k]
             mean = motion.mean(mean[None], u, latency)[0]
         poses[k], cov[k], relocalized[k] = mean[:3], e.cov[:3, :3], e.relocalized
         if k in snapshot_frames and getattr(est, "particles", None) is not None:

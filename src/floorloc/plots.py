@@ -79,14 +79,16 @@ def stress_field_figure(
 
 
 def _plate_axes(ax, cfg, title):
+    ax.set_title(title, fontsize=9)
+    ax.set_aspect("equal")
+    if cfg is None:  # a recorded run scored without its floor: just the trajectories
+        return
     lx, ly = cfg.plate.size
     ax.add_patch(plt.Rectangle((0, 0), lx, ly, fill=False, color="0.5", lw=1))
     cells = np.array([s.position for s in cfg.sensors])
     ax.plot(cells[:, 0], cells[:, 1], "^", ms=7, mfc="white", mec="black", ls="")
     ax.set_xlim(-0.02 * lx, 1.02 * lx)
     ax.set_ylim(-0.02 * ly, 1.02 * ly)
-    ax.set_aspect("equal")
-    ax.set_title(title, fontsize=9)
 
 
 def _save(fig, path) -> Path:
@@ -134,7 +136,7 @@ def particle_clouds_figure(cfg, t, truth, rows: dict, path) -> Path:
 def trajectory_figure(cfg, truth, estimates: dict, path) -> Path:
     """The paper's Fig. 5: true against estimated trajectory; estimates: method -> (T, 3)."""
     fig, ax = plt.subplots(figsize=(6.4, 6.0))
-    _plate_axes(ax, cfg, "True and estimated trajectory (the paper's Fig. 5)")
+    _plate_axes(ax, cfg, "True and estimated trajectory (the paper's Figs. 5 and 8)")
     ax.plot(truth[:, 0], truth[:, 1], "-", color="black", lw=2.5, label="truth")
     for name, est in estimates.items():
         ax.plot(est[:, 0], est[:, 1], "-", lw=1, label=name)
@@ -154,7 +156,7 @@ def error_figure(t, errors: dict, path, bound=None) -> Path:
         ax.semilogy(t, bound * 1e3, "k--", lw=1, label="PCRB (position)")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("position error [mm]")
-    ax.set_title("Position error of each method (the paper's Fig. 6)")
+    ax.set_title("Position error over time (the paper's Figs. 6 and 9)")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8, ncol=3)
     fig.tight_layout()

@@ -73,15 +73,13 @@ from floorloc.io.recordings import (
     CONTROLS_FILE,
     FRAMES_FILE,
     GROUNDTRUTH_FILE,
-    RecordingError,
-    atomic_write_text,
     controls_text,
     frames_text,
     read_waypoints,
     tum_text,
-    wrap_angle,
 )
-from floorloc.robot import GRAVITY, wheel_positions
+from floorloc.errors import RecordingError
+from floorloc.robot import GRAVITY, wheel_positions, wrap_angle
 
 log = logging.getLogger(__name__)
 
@@ -281,12 +279,18 @@ def reference_trajectory(
     return Reference(t, _wrapped(poses), v, omega)
 
 
+#: Frames in one simulated run (10^6: 14 hours at 20 Hz, ~100 MB of readings).
+MAX_FRAMES = 1_000_000
+
+
 def _frame_times(duration: float, rate: float) -> np.ndarray:
     if not (math.isfinite(rate) and rate > 0):
         raise FloorlocError(f"rate must be > 0 Hz (got {rate:g})")
     if not (math.isfinite(duration) and duration > 0):
         raise FloorlocError(f"duration must be > 0 s (got {duration:g})")
     n = round(duration * rate) + 1
+    if n > MAX_FRAMES:
+        raise FloorlocError(f"{duration:g} s at {rate:g} Hz is {n:,} frames; at most {MAX_FRAMES:,} in one run")
     if n < 2:
         raise FloorlocError(f"duration {duration:g} s at {rate:g} Hz is less than one frame")
     return np.arange(n) / rate
@@ -740,8 +744,8 @@ def write_run(run: Run, out_dir: str | os.PathLike) -> None:
     """Write ``frames.csv``, ``groundtruth.tum`` and ``controls.csv`` into out_dir.
 
     Nothing is written if anything fails: every file is formatted and checked first; a new directory is
-    filled under a temporary name beside it and renamed into place; into an existing directory each file
-    is written to a temporary name and renamed over the old one.  Existing files are replaced.
+    filled under a temporary name beside it and renamed into place; into an existing directory all three
+    files are written to temporary names first and only then renamed over the old ones.
     """
     out_dir = Path(out_dir)
     comment = f"floorloc simulated ground truth: {run.trajectory or 'trajectory'}, {len(run.t)} frames"
@@ -755,8 +759,21 @@ def write_run(run: Run, out_dir: str | os.PathLike) -> None:
     if out_dir.exists():
         if not out_dir.is_dir():
             raise RecordingError(f"{out_dir}: exists and is not a directory")
-        for name, text in texts.items():
-            atomic_write_text(out_dir / name, text)
+        staged = {}
+        try:
+            for name, text in texts.items():
+                tmp = out_dir / f".{name}.{os.getpid()}.{secrets.token_hex(4)}.tmp"
+                staged[name] = tmp
+                if (out_dir / name).is_dir():
+                    raise RecordingError(f"{out_dir / name}: is a directory")
+                tmp.write_text(text, encoding="utf-8")
+            for name, tmp in staged.items():
+                os.replace(tmp, out_dir / name)
+        except OSError as exc:
+            raise RecordingError(f"{out_dir}: cannot write ({exc.strerror or exc})") from None
+        finally:
+            for tmp in staged.values():
+                tmp.unlink(missing_ok=True)
         return
     tmp = out_dir.with_name(f".{out_dir.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
     try:

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from floorloc.filters.models import wrap_angle
+from floorloc.errors import FloorlocError
+from floorloc.robot import wrap_angle
 from floorloc.filters.particle import Estimate
 
 _NO_COV = np.full((3, 3), np.nan)
@@ -36,18 +37,16 @@ class CentreOfPressure:
     forward), the start heading until then.
     """
 
-    def __init__(self, cell_positions: np.ndarray, cell_index: np.ndarray, center_of_mass: np.ndarray, start,
-                 min_travel: float = 0.01):
-        self.cells, self.index = np.asarray(cell_positions), np.asarray(cell_index)
-        self.com = np.asarray(center_of_mass, dtype=float)
-        self.start, self.min_travel = start, min_travel
+    def __init__(self, floor, start, min_travel: float = 0.01):
+        self.floor, self.start, self.min_travel = floor, start, min_travel
         self.heading: float | None = None
         self.anchor: np.ndarray | None = None
 
     def step(self, control, z, dt: float) -> Estimate:
         z = np.asarray(z, dtype=float)
-        r = z[self.index]
-        cop = r @ self.cells / r.sum()
+        cop = self.floor.centre_of_pressure(z)
+        if cop is None:
+            raise FloorlocError("cop: the load cells carry no load in this frame (is the robot on the floor?)")
         if self.heading is None:
             self.heading = float(self.start(z)[2])
             self.anchor = cop
@@ -55,6 +54,5 @@ class CentreOfPressure:
         if np.hypot(*moved) >= self.min_travel:
             self.heading = float(np.arctan2(moved[1], moved[0]))
             self.anchor = cop
-        c, s = np.cos(self.heading), np.sin(self.heading)
-        origin = cop - np.array([c * self.com[0] - s * self.com[1], s * self.com[0] + c * self.com[1]])
+        origin = self.floor.origin_for_centre(cop, self.heading)[0]
         return Estimate(np.array([*origin, self.heading]), _NO_COV, ess=1.0, chi2=float("nan"))

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from floorloc.filters.models import wrap_angle
+from floorloc.robot import wrap_angle
 from floorloc.floor import Floor
 
 
@@ -66,68 +66,41 @@ class PressureCentreInitializer(UniformInitializer):
     ``spread`` [m] (several noise floors, so drift and model error stay inside).
     """
 
-    cell_positions: np.ndarray = None  # (C, 2) [m]
-    cell_index: np.ndarray = None  # (C,) columns of z that are load cells
-    center_of_mass: np.ndarray = None  # (2,) body frame [m]
+    floor: Floor = None
     spread: float = 0.003
 
     def centre_of_pressure(self, z: np.ndarray) -> np.ndarray | None:
-        r = np.asarray(z, dtype=float)[self.cell_index]
-        total = r.sum()
-        if not np.isfinite(total) or total <= 0:
-            return None
-        return r @ self.cell_positions / total
+        return self.floor.centre_of_pressure(z)
 
     def sample(self, n: int, z, rng: np.random.Generator):
-        cop = self.centre_of_pressure(z)
+        cop = self.floor.centre_of_pressure(z)
         if cop is None:  # nothing on the floor that the cells see: fall back to the uniform prior
             return super().sample(n, z, rng)
         th = rng.uniform(0.0, 2 * np.pi, n)
-        c, s = np.cos(th), np.sin(th)
-        cx, cy = self.center_of_mass
         eps = rng.standard_normal((n, 2)) * self.spread
-        x = cop[0] - (c * cx - s * cy) + eps[:, 0]
-        y = cop[1] - (s * cx + c * cy) + eps[:, 1]
-        pose = np.column_stack([x, y, th])
+        pose = np.column_stack([self.floor.origin_for_centre(cop, th) + eps, th])
         log_q = -0.5 * np.sum(eps**2, axis=1) / self.spread**2  # up to a constant shared by all particles
         return np.hstack([pose, self._draw_rest(n, rng)]), -log_q
 
 
 def robot_bounds(floor: Floor) -> tuple[float, float, float, float]:
-    """Where the body origin can be with the robot on the plate (ignoring heading): the plate shrunk by nothing.
-
-    Any heading is allowed, so we keep the whole plate; particles whose wheels
-    fall off it get zero likelihood from the floor model.
-    """
+    """Where the body origin may be: the whole plate (particles with a wheel off it get zero likelihood)."""
     lx, ly = floor.cfg.plate.size
     return (0.0, lx, 0.0, ly)
 
 
 def default_initializer(floor: Floor, state_dim: int = 3, informed: bool = True, **speed_bounds) -> UniformInitializer:
-    """The centre-of-pressure initializer when statics make it exact, the uniform one otherwise.
-
-    Exact needs every support to be a load cell: all edges free, no plain
-    supports; stress sensors may be present but do not count.
-    """
-    cfg = floor.cfg
-    edges = cfg.plate.edges
-    cells = np.array([i for i, s in enumerate(cfg.sensors) if s.kind == "load_cell"], dtype=int)
-    exact = not cfg.supports and all(getattr(edges, e) == "free" for e in ("left", "right", "bottom", "top"))
+    """The centre-of-pressure initializer when statics make it exact, the uniform one otherwise."""
     bounds = robot_bounds(floor)
-    if not (informed and exact and len(cells) >= 3):
+    if not (informed and floor.statics_exact):
         return UniformInitializer(bounds, state_dim, **speed_bounds)
-    positions = np.array([cfg.sensors[i].position for i in cells])
-    return PressureCentreInitializer(
-        bounds, state_dim, **speed_bounds, cell_positions=positions, cell_index=cells,
-        center_of_mass=np.array(cfg.robot.center_of_mass), spread=max(0.003, 10 * pressure_centre_noise(floor)),
-    )
+    return PressureCentreInitializer(bounds, state_dim, **speed_bounds, floor=floor,
+                                     spread=max(0.003, 10 * pressure_centre_noise(floor)))
 
 
 def pressure_centre_noise(floor: Floor) -> float:
     """1-sigma noise [m] of the centre of pressure for the robot at the plate centre: sqrt(sum sigma_i^2 d_i^2) / W."""
-    cfg = floor.cfg
-    lx, ly = cfg.plate.size
-    cells = [s for s in cfg.sensors if s.kind == "load_cell"]
-    d2 = np.array([(s.position[0] - lx / 2) ** 2 + (s.position[1] - ly / 2) ** 2 for s in cells])
-    sig = np.array([s.noise_std for s in cells])
+    lx, ly = floor.cfg.plate.size
+    d2 = np.sum((floor.load_cell_positions - [lx / 2, ly / 2]) ** 2, axis=1)
+    sig = floor.noise_std[floor.load_cells]
     return float(np.sqrt(np.sum(sig**2 * d2)) / floor.robot.weight)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from floorloc.filters.models import wrap_angle
+from floorloc.robot import wrap_angle
 from floorloc.filters.particle import Estimate
 
 

@@ -14,7 +14,6 @@ import numba
 import numpy as np
 
 from floorloc.floor import Floor
-from floorloc.robot import wrap_angle  # noqa: F401  (re-exported for the filters)
 
 @dataclass(frozen=True)
 class ControlledMotion:

@@ -153,7 +153,8 @@ class ParticleFilter:
             idx = self.resample(w, self.rng)
             x, lw = x[idx], np.zeros(len(idx))
         else:
-            lw = np.log(w)
+            with np.errstate(divide="ignore"):  # a zero weight is a log weight of -inf, on purpose
+                lw = np.log(w)
         self.particles, self.log_weights = x, lw
         return Estimate(mean, cov, ess, chi2, resampled, relocalized, steps)
 
