@@ -20,14 +20,15 @@ for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA
 
 import argparse  # noqa: E402
 import json  # noqa: E402
-import time  # noqa: E402
 from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
 
 
 from floorloc.config import load_config, parse_config  # noqa: E402
 from floorloc.floor import Floor  # noqa: E402
 from floorloc.plate.influence import InfluenceField  # noqa: E402
-from floorloc.plate.model import PlateModel  # noqa: E402
+from floorloc.plate.model import PlateModel, factorize  # noqa: E402
 from floorloc.speed import best_of, measure  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -62,12 +63,19 @@ def main() -> None:
 
     field100, m100 = precompute()
     t_pre = best_of(precompute, 3)
+    # The factorization alone: our nested-dissection order against SuperLU's best built-in one.
+    k_ff = m100.stiffness[m100.free][:, m100.free]
+    t_nd = best_of(lambda: factorize(k_ff, ordered=True), 3)
+    k_plain = m100.stiffness[np.sort(m100.free)][:, np.sort(m100.free)]
+    t_mmd = best_of(lambda: factorize(k_plain, ordered=False), 3)
 
     result = {
         "config": "examples/paper_sim.toml",
         "dofs": int(floor.model.mesh.n_dofs),
         **r,
         "precompute_100x100_s": t_pre,
+        "factorize_100x100_nested_dissection_s": t_nd,
+        "factorize_100x100_mmd_s": t_mmd,
         "precompute_100x100_elements": m100.mesh.n_elements,
         "precompute_100x100_dofs": int(m100.mesh.n_dofs),
     }
@@ -80,9 +88,10 @@ def main() -> None:
     print(f"per-pose FEM solve (K factorized once): {result['fem_poses_per_s']:>8,.0f} poses/s")
     print(f"speedup: {result['speedup']:,.0f}x; largest difference {result['max_rel_difference']:.1e} (relative)")
     print(f"particle filter step (predict, likelihood, resample, estimate), {result['particles']:,} particles: "
-          f"{result['filter_ms_per_step']:.1f} ms = {result['particle_steps_per_s']:,.0f} particle-steps/s")
+          f"{result['filter_ms_per_step']:.1f} ms (median) = {result['particle_steps_per_s']:,.0f} particle-steps/s")
     print(f"influence field of a {m100.mesh.nx} x {m100.mesh.ny}-element plate ({result['precompute_100x100_dofs']:,} DOFs), "
           f"9 sensors: {t_pre:.3f} s")
+    print(f"  its factorization: {t_nd:.3f} s in nested-dissection order, {t_mmd:.3f} s with SuperLU's MMD_AT_PLUS_A")
 
 
 if __name__ == "__main__":

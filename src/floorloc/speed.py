@@ -1,5 +1,8 @@
 """How fast this machine evaluates a floor: the numbers a user sizes a deployment by.
 
+Evaluator figures are the best of repeated runs; the filter's ms per step is
+the median over ``steps`` consecutive steps of a running filter.
+
 ``measure`` times, on the same random poses of one floor, the batch evaluator
 (influence fields), the paper's per-pose FEM solve at its best (K factorized
 once) and one full particle-filter step (predict, likelihood, resample,
@@ -64,10 +67,12 @@ def measure(floor: Floor, poses: int = 200_000, solves: int = 500, particles: in
         truth = np.vstack([truth, truth[-1] + [0.05 * 0.05, 0.0, 0.0]])
     z = floor.pose_readings(truth) + rng.standard_normal((len(truth), len(floor.sensor_ids))) * floor.noise_std
     pf.step((0.0, 0.0), z[0], 0.05)  # the global start, not what a running filter costs
-    t0 = time.perf_counter()
+    times = []
     for k in range(1, steps + 1):
+        t0 = time.perf_counter()
         pf.step((0.05, 0.0), z[k], 0.05)
-    t_step = (time.perf_counter() - t0) / steps
+        times.append(time.perf_counter() - t0)
+    t_step = float(np.median(times))  # a step's typical cost; resampling happens on some steps only
 
     influence, fem = poses / t_batch, solves / t_solve
     return {
