@@ -459,3 +459,31 @@ def bench(config, particles, as_json):
     console.print(f"per-pose FEM solve:        {r['fem_poses_per_s']:>14,.0f} poses/s  (speedup {r['speedup']:,.0f}x)")
     console.print(f"particle filter, {particles:,} particles: {r['filter_ms_per_step']:.2f} ms/step "
                   f"({r['particle_steps_per_s']:,.0f} particle-steps/s, {1e3 / r['filter_ms_per_step']:.0f} Hz max)")
+
+
+# ----------------------------------------------------------------------------- groundtruth
+
+
+@cli.command()
+@click.argument("source")
+@click.option("--tag-id", type=click.IntRange(0, 586), required=True, help="The robot's tag36h11 id.")
+@click.option("--references", required=True, help="TOML of reference tags or marked points with floor positions.")
+@click.option("--fps", type=click.FloatRange(min=0, min_open=True), help="Frame rate, if the source has no times.")
+@click.option("--time-offset", type=float, default=0.0, show_default=True, help="Added to camera times [s].")
+@click.option("--heading-offset", type=float, default=0.0, show_default=True,
+              help="Robot heading minus the tag's x axis [rad].")
+@click.option("--tag-height", type=click.FloatRange(min=0), default=0.0, show_default=True,
+              help="Tag height above the floor [m] (parallax correction).")
+@click.option("--camera-height", type=click.FloatRange(min=0, min_open=True), help="Camera height above the floor [m].")
+@click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=Path), help="Trajectory (TUM).")
+def groundtruth(source, tag_id, references, fps, time_offset, heading_offset, tag_height, camera_height, out):
+    """Ground truth from an overhead camera: the robot's AprilTag in SOURCE (a video or an image folder) -> TUM."""
+    from floorloc.groundtruth import track_tag
+
+    track = track_tag(source, tag_id, references, fps=fps, time_offset=time_offset, heading_offset=heading_offset,
+                      tag_height=tag_height, camera_height=camera_height)
+    track.write(out)
+    missing = len(track.missing_times)
+    click.echo(f"{len(track.t)} poses written to {out}; tag {tag_id} not seen in {missing} of {track.frames} frames"
+               + (f" (first at t = {track.missing_times[0]:.3f} s)" if missing else "")
+               + f"; reference residual {track.residual_px:.2f} px")

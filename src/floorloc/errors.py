@@ -34,3 +34,12 @@ class OffPlateError(FloorlocError):
 
 class RecordingError(FloorlocError):
     """A recording file that cannot be read or written; the message is one line naming the file."""
+
+
+class GroundTruthError(FloorlocError):
+    """A ground-truth run that cannot be done: a source that cannot be read, a reference tag not seen,
+    OpenCV missing.  The message is one line."""
+
+
+class ReferencesError(ConfigError):
+    """An invalid reference-points file: every problem found, one line each, naming the file and key."""
