@@ -82,3 +82,35 @@ def test_fit_floor_finds_the_cells_stiffness_relative_to_the_plate(cfg):
     assert fitted.plate.youngs_modulus == cfg.plate.youngs_modulus
     assert report["stiffness_factor"] == pytest.approx(1.5 * 1e10 / 7e9, rel=1e-3)
     assert report["rms_residual_N"] < 1e-6 < 1e-2 < report["rms_residual_before_N"]
+
+
+def test_guided_calibration_against_a_simulated_board(cfg):
+    # The person's part is played by the prompts: each one places the mass the board is asked about.
+    pytest.importorskip("serial")
+    from floorloc.acquisition import guided_calibration
+    from floorloc.fakeboard import FakeBoard
+    from floorloc.io.serial import FrameReader
+
+    floor = Floor(cfg)
+    rng = np.random.default_rng(8)
+    prompts = []
+    with FakeBoard(None, rng=rng, n_channels=9, sensor_ids=cfg.sensor_ids, speed=10.0, floor=floor,
+                   noise_std=floor.noise_std) as board:
+        truth = board.calibration()["sensors"]
+
+        def ask(message):
+            prompts.append(message)
+            board.clear()
+            for s in cfg.sensors:
+                if f"over sensor {s.id} " in message:
+                    board.place_load(*s.position, 2.0 * GRAVITY)
+
+        with FrameReader(board.port) as reader:
+            report = guided_calibration(reader, floor, 2.0, ask, lambda m: None)
+    cal = report.calibration
+    assert prompts[0].startswith("Remove everything from the floor")
+    assert "Place 2000 g over sensor s1 at (0.1, 0.1) m" in prompts[1] and len(prompts) == 11
+    assert [int(c) for c in cal.channels] == [truth[s]["channel"] for s in cfg.sensor_ids]
+    assert cal.scales == pytest.approx([truth[s]["scale"] for s in cfg.sensor_ids], rel=5e-3)
+    assert cal.offsets == pytest.approx([truth[s]["offset"] for s in cfg.sensor_ids], abs=150)
+    assert report.residual_newtons < 0.05

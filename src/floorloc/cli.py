@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 import time
 from importlib import resources
 from pathlib import Path
@@ -341,8 +342,10 @@ def localize(config, frames, controls, method, particles, seed, resampling, resa
     from floorloc.localization import controls_for_frames
     from floorloc.localization import localize as run_localize
 
+    from floorloc.acquisition import recording_columns
+
     cfg = load_config(config)
-    rec = read_frames(frames, sensor_ids=cfg.sensor_ids)
+    rec = read_frames(frames, sensor_ids=cfg.sensor_ids, extra_columns=recording_columns(cfg.sensor_ids))
     u = None
     if controls:
         t_u, u_rows = read_controls(controls)
@@ -369,7 +372,7 @@ def localize(config, frames, controls, method, particles, seed, resampling, resa
 @click.option("--controls", help="controls.csv of the run (for the PCRB).")
 @click.option("--max-dt", type=click.FloatRange(min=0, min_open=True), default=0.01, show_default=True,
               help="Largest timestamp gap to match [s].")
-@click.option("--offset", type=click.FloatRange(-1e9, 1e9), default=0.0, show_default=True,
+@click.option("--offset", type=click.FloatRange(-1e11, 1e11), default=0.0, show_default=True,
               help="Added to the estimate's timestamps [s].")
 @click.option("--align", is_flag=True, help="Estimate the clock offset between the two (camera vs board) first.")
 @click.option("--plot", "plot_dir", type=click.Path(file_okay=False, path_type=Path),
@@ -395,8 +398,8 @@ def evaluate(gt_path, est_path, config, controls, max_dt, offset, align, plot_di
 
     bound_floor = Floor(cfg) if cfg is not None else None
     u = controls_for_frames(t_gt, t_u, u_rows) if t_u is not None else None
-    summary = ev.evaluate_trajectory(t_gt, gt, t_est, est, max_dt, offset, floor=bound_floor, controls=u,
-                                     motion_start=float(t_gt[0]))
+    # Convergence is timed from the first matched pose: a recording may start in the middle of the truth.
+    summary = ev.evaluate_trajectory(t_gt, gt, t_est, est, max_dt, offset, floor=bound_floor, controls=u)
     if align:
         summary["time_offset"] = offset
     if plot_dir:
@@ -487,3 +490,151 @@ def groundtruth(source, tag_id, references, fps, time_offset, heading_offset, ta
     click.echo(f"{len(track.t)} poses written to {out}; tag {tag_id} not seen in {missing} of {track.frames} frames"
                + (f" (first at t = {track.missing_times[0]:.3f} s)" if missing else "")
                + f"; reference residual {track.residual_px:.2f} px")
+
+
+# ----------------------------------------------------------------------------- the bench: board, calibrate, record, live
+
+
+def _calibration(path, cfg):
+    from floorloc.calibration import load_calibration
+
+    return load_calibration(path, cfg)
+
+
+def _reader(port, cfg, **kw):
+    from floorloc.io.serial import FrameReader
+
+    return FrameReader(port, **kw)
+
+
+@cli.command("fake-board")
+@click.argument("config", required=False)
+@click.option("--trajectory", default="figure8", show_default=True, metavar="{line,circle,figure8,waypoints:FILE}")
+@click.option("--duration", type=click.FloatRange(min=0, min_open=True), default=60.0, show_default=True,
+              help="Length of the simulated run [s] (it loops).")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--realistic", is_flag=True, help="HX711-like drift, spikes and lag in the simulated readings.")
+@click.option("--speed", type=click.FloatRange(min=0, min_open=True), default=1.0, show_default=True,
+              help="Board seconds per real second.")
+@click.option("--calibration-out", type=click.Path(dir_okay=False, path_type=Path),
+              help="Write the calibration a perfect `floorloc calibrate` would find.")
+@click.option("--truth-out", type=click.Path(file_okay=False, path_type=Path),
+              help="Write the simulated run (frames.csv, groundtruth.tum, controls.csv; t = board time).")
+@click.option("--empty", is_flag=True, help="No robot: an empty floor (for rehearsing calibration).")
+def fake_board(config, trajectory, duration, seed, realistic, speed, calibration_out, truth_out, empty):
+    """A simulated board on a pseudo-terminal: prints its port, then streams frames until Ctrl-C."""
+    from floorloc.calibration import Calibration
+    from floorloc.fakeboard import FakeBoard
+    from floorloc.sim import simulate as run_sim
+    from floorloc.sim import write_run
+
+    cfg = _load(config)
+    fl = Floor(cfg)
+    rng = np.random.default_rng(seed)
+    run = None
+    if not empty:
+        kind, waypoints = _trajectory(trajectory)
+        run = run_sim(fl, kind, duration, rng=rng, realistic=realistic, waypoints=waypoints)
+        if truth_out:
+            write_run(run, truth_out)
+    board = FakeBoard(run, rng=rng, n_channels=len(cfg.sensors), sensor_ids=cfg.sensor_ids, speed=speed, floor=fl,
+                      loop=True, noise_std=fl.noise_std if empty else 0.0)
+    if calibration_out:
+        truth = board.calibration()["sensors"]
+        Calibration(tuple(cfg.sensor_ids), np.array([truth[s]["channel"] for s in cfg.sensor_ids]),
+                    np.array([truth[s]["offset"] for s in cfg.sensor_ids]),
+                    np.array([truth[s]["scale"] for s in cfg.sensor_ids])).save(calibration_out, note="fake-board truth")
+    with board:
+        click.echo(board.port)
+        sys.stdout.flush()
+        try:
+            while board.error is None:
+                time.sleep(0.2)
+        except KeyboardInterrupt:
+            pass
+    if board.error is not None:
+        raise FloorlocError(f"fake board stopped: {board.error}")
+
+
+@cli.command()
+@click.option("--port", required=True, help="The board's serial port (or a fake board's).")
+@click.option("--config", required=True, help="Floor TOML.")
+@click.option("--mass", type=click.FloatRange(min=0, min_open=True), required=True, help="The known mass [kg].")
+@click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=Path), help="Calibration file (TOML).")
+def calibrate(port, config, mass, out):
+    """Guided calibration: tare, then the known mass over each load cell; writes counts -> newtons per sensor."""
+    from floorloc.acquisition import guided_calibration
+
+    cfg = load_config(config)
+    fl = Floor(cfg)
+
+    def ask(message):
+        click.prompt(message, default="", show_default=False, prompt_suffix=" ")
+
+    with _reader(port, cfg, frame_timeout=5.0) as reader:
+        report = guided_calibration(reader, fl, mass, ask, click.echo)
+    report.calibration.save(out, note=f"floorloc calibrate, {mass:g} kg")
+    click.echo(f"calibration written to {out}; statics residual {report.residual_newtons * 1e3:.1f} mN; "
+               f"noise while tared {np.median(report.noise_counts):.0f} counts (median channel)")
+
+
+@cli.command()
+@click.option("--port", required=True)
+@click.option("--config", required=True)
+@click.option("--calibration", "calibration_path", required=True, help="From `floorloc calibrate`.")
+@click.option("--out", required=True, type=click.Path(file_okay=False, path_type=Path), help="Folder for frames.csv.")
+@click.option("--max-frames", type=click.IntRange(min=1), help="Stop after this many frames (default: Ctrl-C).")
+def record(port, config, calibration_path, out, max_frames):
+    """Record the board's frames to OUT/frames.csv (appended and flushed as they come) until Ctrl-C."""
+    from floorloc.acquisition import record as run_record
+
+    cfg = load_config(config)
+    cal = _calibration(calibration_path, cfg)
+    with _reader(port, cfg) as reader:
+        summary = run_record(reader, Floor(cfg), cal, out, max_frames=max_frames)
+        stats = reader.stats
+    click.echo(f"recording in {out / 'frames.csv'}: {summary['frames_kept']} frames kept; the reader saw "
+               + stats.summary(), err=True)
+
+
+@cli.command()
+@click.option("--port", required=True)
+@click.option("--config", required=True)
+@click.option("--calibration", "calibration_path", required=True)
+@click.option("--method", type=click.Choice(["pf", "pf-paper", "ekf", "cop"]), default="pf", show_default=True)
+@click.option("--particles", type=click.IntRange(min=2))
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--latency", type=click.FloatRange(min=0), help="How long the readings lag [s]; overrides [filter].")
+@click.option("--out", type=click.Path(dir_okay=False, path_type=Path), help="Also append the poses to this TUM file.")
+@click.option("--max-frames", type=click.IntRange(min=1), help="Stop after this many frames (default: Ctrl-C).")
+def live(port, config, calibration_path, method, particles, seed, latency, out, max_frames):
+    """Localize live: one JSON pose per frame on stdout, a status line on stderr."""
+    from floorloc.acquisition import json_line
+    from floorloc.acquisition import live as run_live
+
+    cfg = load_config(config)
+    cal = _calibration(calibration_path, cfg)
+    fl = Floor(cfg)
+    fl.field  # build or load the influence field before the first frame arrives
+    err = Console(stderr=True)
+
+    def emit(pose):
+        click.echo(json_line(pose))
+
+    def status(s):
+        p = s["pose"]
+        std = "?" if p["std_xy"] is None else f"{p['std_xy'] * 1e3:.2f}"
+        err.print(f"{s['rate']:5.1f} Hz  latency {s['latency'] * 1e3:5.1f} ms  dropped {s['dropped']}  "
+                  f"skipped {s['skipped']}  corrupted {s['corrupted']}  "
+                  f"x {p['x']:.4f} y {p['y']:.4f} m  θ {np.rad2deg(p['theta']):.1f}°  ± {std} mm",
+                  end="\r" if err.is_terminal else "\n", highlight=False)
+
+    opts = _options(particles=particles, latency=latency)
+    with _reader(port, cfg) as reader:
+        summary = run_live(reader, fl, cal, emit, method=method, options=opts, seed=seed, tum_path=out,
+                           status=status, max_frames=max_frames)
+        stats = reader.stats
+    click.echo(("\n" if err.is_terminal else "") + f"live: {summary['poses']} poses; the reader saw " + stats.summary(),
+               err=True)
+    if summary.get("skipped"):
+        click.echo(f"live: the filter could not keep up and skipped {summary['skipped']} frames", err=True)

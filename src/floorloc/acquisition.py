@@ -1,0 +1,284 @@
+"""What runs against a board: the guided calibration, recording and live localization.
+
+Each function takes an open ``floorloc.io.serial.FrameReader`` (a real board or ``floorloc fake-board``)
+and callbacks for what a person sees, so the CLI only wires terminals to them and tests drive them with
+a simulated board.  Raw counts become newtons only through a ``Calibration``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from floorloc.calibration import Calibration, Placement, fit_scales
+from floorloc.errors import FloorlocError, RecordingError
+from floorloc.floor import Floor
+from floorloc.io.recordings import FRAMES_FILE
+
+log = logging.getLogger(__name__)
+
+#: Columns a recording adds after the sensors: the board's frame number and clock, the frame status.
+FRAME_COLUMNS = ("seq", "board_ms", "status")
+
+
+def recording_columns(sensor_ids) -> tuple[str, ...]:
+    """The extra columns of a recorded frames.csv: FRAME_COLUMNS, then ``raw_<id>`` per sensor."""
+    return (*FRAME_COLUMNS, *(f"raw_{sid}" for sid in sensor_ids))
+
+
+class BoardClock:
+    """Frame times from the board's own clock, anchored to the host's: t [s since the epoch], dt [s].
+
+    Host arrival times bunch (several frames arrive in one read) and jitter; the board stamps each
+    frame with its millis(), which is regular.  t = host epoch at the anchor + board time since the
+    anchor; the anchor is re-set on a board reset, a reconnect or a clock that goes back, and t is
+    kept strictly increasing.  (A board clock drifts from the host's by ~1e-4; over an hour that is
+    0.4 s: re-anchoring on every reconnect, and the camera offset estimate, absorb it.)
+    """
+
+    def __init__(self):
+        self._epoch = time.time() - time.monotonic()
+        self._anchor: tuple[float, int] | None = None
+        self._last_t: float | None = None
+        self._last_ms: int | None = None
+
+    def update(self, frame) -> tuple[float, float | None]:
+        """(t, dt) of a frame; dt None for the first one or after a re-anchor."""
+        from floorloc.io.serial import Status
+
+        ms = int(frame.board_ms)
+        restart = self._anchor is None or self._last_ms is None or ms < self._last_ms or bool(
+            frame.status & (Status.RESET | Status.GAP))
+        if restart:
+            host = frame.host_time + self._epoch
+            self._anchor = (host if self._last_t is None else max(host, self._last_t + 1e-3), ms)
+        t = self._anchor[0] + (ms - self._anchor[1]) / 1000.0
+        if self._last_t is not None and t <= self._last_t:
+            t = self._last_t + 1e-6
+        dt = None if restart or self._last_t is None else t - self._last_t
+        self._last_t, self._last_ms = t, ms
+        return t, dt
+
+
+# ----------------------------------------------------------------------------- calibration
+
+
+def collect(reader, frames: int, settle: int = 0) -> np.ndarray:
+    """Raw counts (frames, N) of the frames after ``settle`` more, all sent after this call.
+
+    Frames that queued up while a person was placing a mass describe the floor before it: the backlog
+    is dropped first (``reader.latest``).  FloorlocError if the board stops sending.
+    """
+    if reader.latest(timeout=5.0) is None:
+        raise FloorlocError("the board sends no frames")
+    got = []
+    for k, frame in enumerate(reader.frames()):
+        if k >= settle:
+            got.append(frame.counts)
+        if len(got) >= frames:
+            return np.array(got, dtype=float)
+    raise FloorlocError(f"the board stopped sending after {len(got)} of {frames} frames")
+
+
+@dataclass(frozen=True)
+class CalibrationReport:
+    calibration: Calibration
+    residual_newtons: float  # rms misfit of the placements' total load [N]
+    noise_counts: np.ndarray  # (S,) std of each channel while tared
+
+
+def guided_calibration(reader, floor: Floor, mass: float, ask: Callable[[str], None], say: Callable[[str], None],
+                       settle: int = 20, window: int = 40) -> CalibrationReport:
+    """Tare, then a known mass over each load cell in turn, guided by prompts.
+
+    ask(message) returns when the person confirms; say(message) informs.  settle/window: frames to
+    skip after each confirmation and to average.  Which channel a cell is wired to is found by the
+    placement itself (the channel that moves most), so any wiring order works.
+    """
+    cfg = floor.cfg
+    if mass <= 0 or not np.isfinite(mass):
+        raise FloorlocError(f"--mass must be > 0 kg (got {mass:g})")
+    ask("Remove everything from the floor and keep clear of it; press Enter when it is empty.")
+    say("taring: hold still...")
+    tare_counts = collect(reader, window, settle)
+    offsets_all = tare_counts.mean(axis=0)
+    n = len(offsets_all)
+    if n < len(cfg.sensors):
+        raise FloorlocError(f"the board has {n} channels, the config {len(cfg.sensors)} sensors")
+    channels, placements = [], []
+    for sensor in cfg.sensors:
+        if sensor.kind != "load_cell":
+            raise FloorlocError(f"sensor {sensor.id!r} is a {sensor.kind} sensor: only load cells calibrate here")
+        x, y = sensor.position
+        ask(f"Place {mass * 1000:g} g over sensor {sensor.id} at ({x:g}, {y:g}) m and step back; press Enter.")
+        say("measuring: hold still...")
+        counts = collect(reader, window, settle).mean(axis=0)
+        moved = np.abs(counts - offsets_all)
+        moved[channels] = -1.0  # each channel belongs to one cell
+        channel = int(np.argmax(moved))
+        channels.append(channel)
+        placements.append(Placement(mass, (x, y), counts))
+        say(f"sensor {sensor.id}: channel {channel}, {counts[channel] - offsets_all[channel]:+.0f} counts")
+    ask("Remove the mass from the floor; press Enter.")
+    channels = np.array(channels, dtype=int)
+    scales, residual = fit_scales(floor, offsets_all[channels], placements, channels)
+    cal = Calibration(tuple(cfg.sensor_ids), channels, offsets_all[channels], scales)
+    return CalibrationReport(cal, residual, tare_counts[:, channels].std(axis=0))
+
+
+# ----------------------------------------------------------------------------- recording
+
+
+class FrameLog:
+    """A frames.csv that grows a line per frame, flushed as it goes (fsync about once a second).
+
+    A new file gets the header; an existing one is appended to if its header is the same, refused
+    otherwise (two layouts in one file would be unreadable).  Columns: t [s since the epoch], each
+    sensor [N], then ``recording_columns``.  t comes from ``BoardClock``.
+    """
+
+    def __init__(self, path: str | Path, sensor_ids):
+        self.path = Path(path)
+        self.header = ",".join(("t", *sensor_ids, *recording_columns(sensor_ids)))
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        existing = self.path.exists() and self.path.stat().st_size > 0
+        if existing:
+            with open(self.path, encoding="utf-8") as fh:
+                first = fh.readline().rstrip("\r\n")
+            if first != self.header:
+                raise RecordingError(f"{self.path}: exists with other columns; record into a new folder")
+        self._fh = open(self.path, "a", encoding="utf-8")
+        if existing:
+            # A line cut by a power loss stays on its own line: start ours on the next one.
+            with open(self.path, "rb") as fh:
+                fh.seek(-1, os.SEEK_END)
+                if fh.read(1) != b"\n":
+                    self._fh.write("\n")
+        else:
+            self._fh.write(self.header + "\n")
+        self._fh.flush()
+        self._synced = time.monotonic()
+        self.lines = 0
+
+    def append(self, t: float, newtons: np.ndarray, frame, raw: np.ndarray) -> None:
+        fields = [repr(float(t)), *(repr(float(v)) for v in newtons), str(frame.seq), str(frame.board_ms),
+                  str(int(frame.status)), *(str(int(c)) for c in raw)]
+        self._fh.write(",".join(fields) + "\n")
+        self._fh.flush()
+        self.lines += 1
+        now = time.monotonic()
+        if now - self._synced >= 1.0:
+            os.fsync(self._fh.fileno())
+            self._synced = now
+
+    def close(self) -> None:
+        if not self._fh.closed:
+            self._fh.flush()
+            os.fsync(self._fh.fileno())
+            self._fh.close()
+
+
+def record(reader, floor: Floor, calibration: Calibration, out_dir: str | Path, max_frames: int | None = None,
+           on_frame: Callable[[int, object], None] | None = None) -> dict:
+    """Append every frame the board sends to out_dir/frames.csv until ``reader.stop()`` or max_frames.
+
+    Ctrl-C (KeyboardInterrupt) ends it cleanly.  Returns a summary: frames kept, whether it was
+    interrupted, and the reader's counts (dropped, corrupted, stale, resets, reconnects).
+    """
+    log_file = FrameLog(Path(out_dir) / FRAMES_FILE, floor.sensor_ids)
+    clock = BoardClock()
+    kept, interrupted = 0, False
+    try:
+        for frame in reader.frames(max_frames=max_frames):
+            newtons = calibration.to_newtons(frame.counts)
+            t, _ = clock.update(frame)
+            log_file.append(t, newtons, frame, np.asarray(frame.counts)[calibration.channels])
+            kept += 1
+            if on_frame:
+                on_frame(kept, frame)
+    except KeyboardInterrupt:  # Ctrl-C is how a recording ends
+        interrupted = True
+    finally:
+        log_file.close()
+    return {"frames_kept": kept, "interrupted": interrupted, **_stats(reader)}
+
+
+def _stats(reader) -> dict:
+    s = reader.stats
+    return {k: v for k, v in vars(s).items() if isinstance(v, (int, float))}
+
+
+# ----------------------------------------------------------------------------- live
+
+
+def live(reader, floor: Floor, calibration: Calibration, emit: Callable[[dict], None], method: str = "pf",
+         options=None, seed: int = 0, tum_path: str | Path | None = None,
+         status: Callable[[dict], None] | None = None, max_frames: int | None = None, status_every: float = 0.5
+         ) -> dict:
+    """Localize at the board's frame rate, newest frame first: a slow filter skips frames (counted).
+
+    emit(pose) gets one dict per frame: t [s since the epoch, on the board's clock], x, y [m], theta [rad], std_xy [m],
+    std_theta [rad], latency [s] from the frame's arrival to its pose, skipped frames before it.
+    tum_path: each pose is also appended to this TUM file as it comes.  status(dict) about every
+    ``status_every`` s: rate [Hz], latency [s], dropped, skipped, corrupted, the last pose.
+    No controls: the robot tells nothing, so the no-controls motion model runs.
+    """
+    from floorloc.localization import Options, make_estimator, motion_model
+
+    options = options or Options()
+    rng = np.random.default_rng(seed)
+    est = make_estimator(method, floor, options, with_controls=False, rng=rng)
+    latency_comp = options.latency if options.latency is not None else floor.cfg.filter.latency
+    motion = motion_model(floor, options, with_controls=False) if latency_comp else None
+    clock = BoardClock()
+    tum = open(tum_path, "a", encoding="utf-8") if tum_path else None
+    n, last_status, rate_t0, rate_n = 0, time.monotonic(), time.monotonic(), 0
+    pose_msg: dict = {}
+    interrupted = False
+    try:
+        for frame in reader.frames(max_frames=max_frames, keep_up=True):
+            z = calibration.to_newtons(frame.counts)
+            t, dt = clock.update(frame)
+            if dt is None and n:  # the board restarted or came back: the old cloud means nothing now
+                est = make_estimator(method, floor, options, with_controls=False, rng=rng)
+            e = est.step(None, z, 0.05 if dt is None else dt)
+            mean = e.mean if motion is None else motion.mean(e.mean[None], None, latency_comp)[0]
+            done = time.monotonic()
+            cov = e.cov
+            pose_msg = {
+                "t": t, "x": float(mean[0]), "y": float(mean[1]), "theta": float(mean[2]),
+                "std_xy": float(np.sqrt(max(cov[0, 0] + cov[1, 1], 0.0))) if np.isfinite(cov).all() else None,
+                "std_theta": float(np.sqrt(max(cov[2, 2], 0.0))) if np.isfinite(cov).all() else None,
+                "latency": done - frame.host_time, "skipped": int(frame.skipped), "status": int(frame.status),
+            }
+            emit(pose_msg)
+            if tum:
+                half = mean[2] / 2
+                tum.write(f"{t!r} {float(mean[0])!r} {float(mean[1])!r} 0.0 0.0 0.0 {np.sin(half)!r} {np.cos(half)!r}\n")
+                tum.flush()
+            n += 1
+            rate_n += 1
+            if status and done - last_status >= status_every:
+                stats = _stats(reader)
+                status({"rate": rate_n / max(done - rate_t0, 1e-9), "latency": pose_msg["latency"],
+                        "dropped": stats.get("dropped", 0), "skipped": stats.get("skipped", 0),
+                        "corrupted": stats.get("corrupted", 0), "pose": pose_msg})
+                last_status, rate_t0, rate_n = done, done, 0
+    except KeyboardInterrupt:  # Ctrl-C is how a live session ends
+        interrupted = True
+    finally:
+        if tum:
+            tum.close()
+    return {"poses": n, "interrupted": interrupted, **_stats(reader)}
+
+
+def json_line(pose: dict) -> str:
+    """One pose as the JSON line ``floorloc live`` prints."""
+    return json.dumps(pose, separators=(",", ":"))
