@@ -79,3 +79,45 @@ def test_live_streams_a_pose_per_frame(board):
     frames = int(re.search(r"saw (\d+) frames", stats).group(1))
     skipped = int(m.group(1)) if (m := re.search(r"(\d+) skipped", stats)) else 0
     assert sum(p["skipped"] for p in poses) == skipped and frames >= 60 + skipped
+
+
+def test_a_recording_through_faults_keeps_every_good_frame(tmp_path):
+    # Corrupted bytes, a truncated line, a reset and an unplug while recording: every frame the reader
+    # accepted is in frames.csv, flagged, and the file replays.
+    from floorloc.acquisition import record, recording_columns
+    from floorloc.calibration import Calibration
+    from floorloc.config import load_config
+    from floorloc.fakeboard import FakeBoard
+    from floorloc.floor import Floor
+    from floorloc.io.recordings import read_frames
+    from floorloc.io.serial import FrameReader, Status
+
+    cfg = load_config(SIM)
+    floor = Floor(cfg)
+    board = FakeBoard(lambda t: np.full(9, 10.9), rng=np.random.default_rng(2), n_channels=9,
+                      sensor_ids=cfg.sensor_ids, speed=20.0, noise_std=0.02)
+    truth = board.calibration()["sensors"]
+    cal = Calibration(tuple(cfg.sensor_ids), np.arange(9), np.array([truth[s]["offset"] for s in cfg.sensor_ids]),
+                      np.array([truth[s]["scale"] for s in cfg.sensor_ids]))
+    faults = {40: lambda: board.corrupt(2), 80: lambda: board.truncate(1), 120: board.reset, 160: board.unplug}
+    with board, FrameReader(board.port, reconnect_interval=0.05) as reader:
+        def on_frame(k, frame):
+            if k in faults:
+                faults[k]()
+            if k == 160:
+                import threading
+
+                threading.Timer(0.3, board.replug).start()
+
+        summary = record(reader, floor, cal, tmp_path, max_frames=260, on_frame=on_frame)
+        stats = reader.stats
+    assert summary["frames_kept"] == 260
+    assert stats.corrupted >= 3 and stats.resets >= 1 and stats.reconnects == 1
+    rec = read_frames(tmp_path / "frames.csv", sensor_ids=cfg.sensor_ids, extra_columns=recording_columns(cfg.sensor_ids))
+    assert len(rec.t) == 260 and np.all(np.diff(rec.t) > 0)
+    status = rec.extra["status"].astype(int)
+    for flag in (Status.CORRUPTED, Status.RESET, Status.GAP):
+        assert np.any(status & int(flag)), flag
+    fresh = (status & int(Status.STALE)) == 0  # at boot a channel repeats 0 until its first conversion: flagged
+    assert fresh.sum() >= 255
+    assert rec.readings[fresh] == pytest.approx(np.full((fresh.sum(), 9), 10.9), abs=0.2)

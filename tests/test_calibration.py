@@ -104,13 +104,19 @@ def test_guided_calibration_against_a_simulated_board(cfg):
             for s in cfg.sensors:
                 if f"over sensor {s.id} " in message:
                     board.place_load(*s.position, 2.0 * GRAVITY)
+            if "on the mark at" in message:
+                x, y = (float(v) for v in message.split("(")[1].split(")")[0].split(","))
+                board.place_load(x, y, 2.0 * GRAVITY)
 
         with FrameReader(board.port) as reader:
-            report = guided_calibration(reader, floor, 2.0, ask, lambda m: None)
+            report = guided_calibration(reader, floor, 2.0, ask, lambda m: None, fit_points=[(0.6, 0.6), (0.3, 0.4)])
     cal = report.calibration
     assert prompts[0].startswith("Remove everything from the floor")
-    assert "Place 2000 g over sensor s1 at (0.1, 0.1) m" in prompts[1] and len(prompts) == 11
+    assert "Place 2000 g over sensor s1 at (0.1, 0.1) m" in prompts[1] and len(prompts) == 13
     assert [int(c) for c in cal.channels] == [truth[s]["channel"] for s in cfg.sensor_ids]
     assert cal.scales == pytest.approx([truth[s]["scale"] for s in cfg.sensor_ids], rel=5e-3)
     assert cal.offsets == pytest.approx([truth[s]["offset"] for s in cfg.sensor_ids], abs=150)
     assert report.residual_newtons < 0.05
+    # The board's floor is the config's: the fit should leave the stiffness as it is.
+    assert report.floor_fit["stiffness_factor"] == pytest.approx(1.0, rel=0.1)
+    assert report.floor_fit["rms_residual_N"] < 0.02

@@ -207,3 +207,21 @@ def test_localize_header_only_recording(recorded, tmp_path):
     empty.write_text((recorded / "frames.csv").read_text().splitlines()[0] + "\n")
     res = run("localize", SIM, str(empty), "--out", str(tmp_path / "e.tum"))
     assert res.exit_code == 1 and res.stderr == "error: the recording has no frames\n"
+
+
+def test_evaluate_aligns_clocks_and_plots(recorded, tmp_path):
+    # A camera clock 1.234 s behind the board's: --align finds it, --plot draws Figs. 8 and 9.
+    from floorloc.io.recordings import read_tum, write_tum
+
+    t, poses = read_tum(recorded / "groundtruth.tum")
+    shifted = tmp_path / "gt_camera.tum"
+    write_tum(shifted, t - 1.234, poses)
+    est = tmp_path / "est.tum"
+    assert run("localize", SIM, str(recorded / "frames.csv"), "--controls", str(recorded / "controls.csv"),
+               "--particles", "3000", "--out", str(est)).exit_code == 0
+    res = run("evaluate", "--gt", str(shifted), "--est", str(est), "--align", "--plot", str(tmp_path / "plots"), "--json")
+    assert res.exit_code == 0, res.output
+    s = json.loads(res.stdout)
+    assert s["time_offset"] == pytest.approx(-1.234, abs=0.01) and s["position_rmse_converged"] < 0.001
+    for name in ("trajectory", "errors"):
+        assert (tmp_path / "plots" / f"{name}.png").stat().st_size > 10_000

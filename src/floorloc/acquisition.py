@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from floorloc.calibration import Calibration, Placement, fit_scales
+from floorloc.calibration import Calibration, Placement, fit_floor, fit_scales
 from floorloc.errors import FloorlocError, RecordingError
 from floorloc.floor import Floor
 from floorloc.io.recordings import FRAMES_FILE
@@ -92,15 +92,24 @@ class CalibrationReport:
     calibration: Calibration
     residual_newtons: float  # rms misfit of the placements' total load [N]
     noise_counts: np.ndarray  # (S,) std of each channel while tared
+    floor_fit: dict | None = None  # fit_floor's report, when fit points were measured
+
+
+def default_fit_points(floor: Floor) -> list[tuple[float, float]]:
+    """Three marked points for the floor fit: the centre and two off the symmetry lines."""
+    lx, ly = floor.cfg.plate.size
+    return [(lx / 2, ly / 2), (lx / 4, ly / 3), (0.7 * lx, 0.7 * ly)]
 
 
 def guided_calibration(reader, floor: Floor, mass: float, ask: Callable[[str], None], say: Callable[[str], None],
-                       settle: int = 20, window: int = 40) -> CalibrationReport:
+                       settle: int = 20, window: int = 40, fit_points=()) -> CalibrationReport:
     """Tare, then a known mass over each load cell in turn, guided by prompts.
 
     ask(message) returns when the person confirms; say(message) informs.  settle/window: frames to
     skip after each confirmation and to average.  Which channel a cell is wired to is found by the
-    placement itself (the channel that moves most), so any wiring order works.
+    placement itself (the channel that moves most), so any wiring order works.  fit_points (K, 2) [m]:
+    marked points where the mass is placed afterwards, to fit the cells' stiffness relative to the
+    plate against the floor model (``calibration.fit_floor``).
     """
     cfg = floor.cfg
     if mass <= 0 or not np.isfinite(mass):
@@ -126,11 +135,19 @@ def guided_calibration(reader, floor: Floor, mass: float, ask: Callable[[str], N
         channels.append(channel)
         placements.append(Placement(mass, (x, y), counts))
         say(f"sensor {sensor.id}: channel {channel}, {counts[channel] - offsets_all[channel]:+.0f} counts")
-    ask("Remove the mass from the floor; press Enter.")
     channels = np.array(channels, dtype=int)
     scales, residual = fit_scales(floor, offsets_all[channels], placements, channels)
     cal = Calibration(tuple(cfg.sensor_ids), channels, offsets_all[channels], scales)
-    return CalibrationReport(cal, residual, tare_counts[:, channels].std(axis=0))
+    floor_fit = None
+    if len(fit_points):
+        measured = []
+        for x, y in fit_points:
+            ask(f"Place {mass * 1000:g} g on the mark at ({x:g}, {y:g}) m and step back; press Enter.")
+            say("measuring: hold still...")
+            measured.append(cal.to_newtons(collect(reader, window, settle).mean(axis=0)))
+        _, floor_fit = fit_floor(cfg, [(x, y, mass) for x, y in fit_points], np.array(measured))
+    ask("Remove the mass from the floor; press Enter.")
+    return CalibrationReport(cal, residual, tare_counts[:, channels].std(axis=0), floor_fit)
 
 
 # ----------------------------------------------------------------------------- recording

@@ -391,7 +391,7 @@ def evaluate(gt_path, est_path, config, controls, max_dt, offset, align, plot_di
     if align:
         from floorloc.groundtruth import estimate_time_offset
 
-        found, _ = estimate_time_offset(t_gt, gt, t_est, est)
+        found, _ = estimate_time_offset(t_est, est, t_gt, gt)  # est clock + found = gt clock
         offset += found
     from floorloc import evaluation as ev
     from floorloc.localization import controls_for_frames
@@ -560,10 +560,12 @@ def fake_board(config, trajectory, duration, seed, realistic, speed, calibration
 @click.option("--port", required=True, help="The board's serial port (or a fake board's).")
 @click.option("--config", required=True, help="Floor TOML.")
 @click.option("--mass", type=click.FloatRange(min=0, min_open=True), required=True, help="The known mass [kg].")
+@click.option("--fit-floor", is_flag=True,
+              help="Then the mass on three marked points: fit the cells' stiffness relative to the plate.")
 @click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=Path), help="Calibration file (TOML).")
-def calibrate(port, config, mass, out):
+def calibrate(port, config, mass, fit_floor, out):
     """Guided calibration: tare, then the known mass over each load cell; writes counts -> newtons per sensor."""
-    from floorloc.acquisition import guided_calibration
+    from floorloc.acquisition import default_fit_points, guided_calibration
 
     cfg = load_config(config)
     fl = Floor(cfg)
@@ -572,10 +574,16 @@ def calibrate(port, config, mass, out):
         click.prompt(message, default="", show_default=False, prompt_suffix=" ")
 
     with _reader(port, cfg, frame_timeout=5.0) as reader:
-        report = guided_calibration(reader, fl, mass, ask, click.echo)
+        report = guided_calibration(reader, fl, mass, ask, click.echo,
+                                    fit_points=default_fit_points(fl) if fit_floor else ())
     report.calibration.save(out, note=f"floorloc calibrate, {mass:g} kg")
     click.echo(f"calibration written to {out}; statics residual {report.residual_newtons * 1e3:.1f} mN; "
                f"noise while tared {np.median(report.noise_counts):.0f} counts (median channel)")
+    if report.floor_fit:
+        f = report.floor_fit
+        click.echo(f"floor fit: the load cells behave {f['stiffness_factor']:.3g}x as stiff (relative to the plate) "
+                   f"as the config says; residual {f['rms_residual_before_N'] * 1e3:.1f} -> {f['rms_residual_N'] * 1e3:.1f} mN. "
+                   f"Multiply each load cell's stiffness in {config} by {f['stiffness_factor']:.3g}.")
 
 
 @cli.command()
