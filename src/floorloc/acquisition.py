@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from floorloc.calibration import Calibration, Placement, fit_floor, fit_scales
+from floorloc.calibration import Calibration, Placement, fit_floor, fit_scales, tare
 from floorloc.errors import FloorlocError, RecordingError
 from floorloc.floor import Floor
 from floorloc.io.recordings import FRAMES_FILE
@@ -117,7 +117,7 @@ def guided_calibration(reader, floor: Floor, mass: float, ask: Callable[[str], N
     ask("Remove everything from the floor and keep clear of it; press Enter when it is empty.")
     say("taring: hold still...")
     tare_counts = collect(reader, window, settle)
-    offsets_all = tare_counts.mean(axis=0)
+    offsets_all = tare(tare_counts)
     n = len(offsets_all)
     if n < len(cfg.sensors):
         raise FloorlocError(f"the board has {n} channels, the config {len(cfg.sensors)} sensors")

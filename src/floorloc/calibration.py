@@ -26,14 +26,13 @@ from __future__ import annotations
 
 import datetime
 import math
-import tomllib
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from floorloc.config import FloorConfig, parse_config
+from floorloc.config import FloorConfig, parse_config, read_toml
 from floorloc.errors import ConfigError, FloorlocError
 from floorloc.io.recordings import atomic_write_text
 from floorloc.robot import GRAVITY
@@ -81,14 +80,7 @@ class Calibration:
 def load_calibration(path: str | Path, cfg: FloorConfig) -> Calibration:
     """Read a calibration file for the floor ``cfg``; ConfigError lines name the file and key."""
     src = str(path)
-    try:
-        data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ConfigError(["no such file"], source=src) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError([f"cannot read ({exc})"], source=src) from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError([f"invalid TOML: {exc}"], source=src) from None
+    data = read_toml(path)
     sensors = data.get("sensors")
     if not isinstance(sensors, dict):
         raise ConfigError(["sensors: missing [sensors.<id>] tables"], source=src)
@@ -131,7 +123,8 @@ def load_calibration(path: str | Path, cfg: FloorConfig) -> Calibration:
 def tare(counts: np.ndarray) -> np.ndarray:
     """Zero offsets (N,) [counts] from counts (T, N) recorded with the floor empty: the per-channel mean.
 
-    FloorlocError when a channel moved more than noise allows (the floor was not empty or still).
+    FloorlocError with fewer than two frames.  (How still the channels were is the caller's to report:
+    ``guided_calibration`` gives each channel's standard deviation.)
     """
     c = np.asarray(counts, dtype=float)
     if c.ndim != 2 or len(c) < 2:

@@ -149,20 +149,26 @@ class FloorConfig(_Frozen):
 # ----------------------------------------------------------------------------- loading
 
 
-def load_config(path: str | Path) -> FloorConfig:
-    """Read and validate a floor TOML file.  Raises ConfigError naming the file and each problem."""
+def read_toml(path: str | Path) -> dict:
+    """A TOML file as a dict; ConfigError (one line naming the file) if it is missing, unreadable or not TOML."""
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise ConfigError(["no such file"], source=str(path)) from None
+    except IsADirectoryError:
+        raise ConfigError(["is a directory, expected a TOML file"], source=str(path)) from None
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError([f"cannot read ({exc})"], source=str(path)) from None
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError([f"invalid TOML: {exc}"], source=str(path)) from None
-    return parse_config(data, source=str(path))
+
+
+def load_config(path: str | Path) -> FloorConfig:
+    """Read and validate a floor TOML file.  Raises ConfigError naming the file and each problem."""
+    return parse_config(read_toml(path), source=str(path))
 
 
 def parse_config(data: dict[str, Any], source: str | None = None) -> FloorConfig:
