@@ -34,7 +34,8 @@ class CentreOfPressure:
     Exact statics make the centroid the robot's centre of mass (when every
     support is a load cell), so position needs no model at all; the heading
     is the direction of the last ``min_travel`` [m] of motion (robots drive
-    forward), the start heading until then.
+    forward), the start heading until then.  A frame whose cells sum to nothing (a gross misread
+    can do that) keeps the previous estimate.
     """
 
     def __init__(self, floor, start, min_travel: float = 0.01):
@@ -45,8 +46,10 @@ class CentreOfPressure:
     def step(self, control, z, dt: float) -> Estimate:
         z = np.asarray(z, dtype=float)
         cop = self.floor.centre_of_pressure(z)
-        if cop is None:
-            raise FloorlocError("cop: the load cells carry no load in this frame (is the robot on the floor?)")
+        if cop is None:  # the cells sum to <= 0: nothing on the floor, or a gross misread on one channel
+            if self.anchor is None:
+                raise FloorlocError("cop: the load cells carry no load in this frame (is the robot on the floor?)")
+            return self._last  # hold the last estimate through the bad frame
         if self.heading is None:
             self.heading = float(self.start(z)[2])
             self.anchor = cop
@@ -55,4 +58,5 @@ class CentreOfPressure:
             self.heading = float(np.arctan2(moved[1], moved[0]))
             self.anchor = cop
         origin = self.floor.origin_for_centre(cop, self.heading)[0]
-        return Estimate(np.array([*origin, self.heading]), _NO_COV, ess=1.0, chi2=float("nan"))
+        self._last = Estimate(np.array([*origin, self.heading]), _NO_COV, ess=1.0, chi2=float("nan"))
+        return self._last
