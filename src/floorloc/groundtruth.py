@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 
 from floorloc.errors import GroundTruthError, ReferencesError
-from floorloc.io.recordings import write_tum
+from floorloc.io.recordings import read_text, write_tum
 from floorloc.robot import wrap_angle
 
 log = logging.getLogger(__name__)
@@ -87,16 +87,7 @@ def load_references(path: str | os.PathLike) -> References:
     """Read and validate a reference-points TOML file.  Raises ReferencesError (every problem, each with
     the file and its key) or GroundTruthError (file missing or not TOML: one line)."""
     src = str(path)
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise GroundTruthError(f"{src}: no such file") from None
-    except IsADirectoryError:
-        raise GroundTruthError(f"{src}: is a directory, expected a TOML file") from None
-    except UnicodeDecodeError:
-        raise GroundTruthError(f"{src}: not UTF-8 text") from None
-    except OSError as exc:
-        raise GroundTruthError(f"{src}: cannot read ({exc.strerror or exc})") from None
+    text = read_text(path, GroundTruthError, "a TOML file")
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

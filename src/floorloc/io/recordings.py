@@ -301,19 +301,24 @@ def _atomic_write(path, text: str) -> None:
         raise
 
 
-def _read_lines(path) -> tuple[list[str], bool]:
-    """The file's lines (without line ends) and whether its last line was complete (ended by a newline)."""
+def read_text(path, error=RecordingError, what: str = "a file") -> str:
+    """A UTF-8 text file's contents; ``error`` (a FloorlocError class) with one line naming the file otherwise."""
     src = str(path)
     try:
-        text = Path(path).read_text(encoding="utf-8")
+        return Path(path).read_text(encoding="utf-8")
     except FileNotFoundError:
-        raise RecordingError(f"{src}: no such file") from None
+        raise error(f"{src}: no such file") from None
     except IsADirectoryError:
-        raise RecordingError(f"{src}: is a directory, expected a file") from None
+        raise error(f"{src}: is a directory, expected {what}") from None
     except UnicodeDecodeError:
-        raise RecordingError(f"{src}: not UTF-8 text") from None
+        raise error(f"{src}: not UTF-8 text") from None
     except OSError as exc:
-        raise RecordingError(f"{src}: cannot read ({exc.strerror or exc})") from None
+        raise error(f"{src}: cannot read ({exc.strerror or exc})") from None
+
+
+def _read_lines(path) -> tuple[list[str], bool]:
+    """The file's lines (without line ends) and whether its last line was complete (ended by a newline)."""
+    text = read_text(path)
     complete = text.endswith("\n")
     lines = text.split("\n")
     if complete:
