@@ -51,7 +51,7 @@ def main(argv: list[str] | None = None) -> None:
 # ----------------------------------------------------------------------------- helpers
 
 
-def _triple(option: str, names: str):
+def _triple(names: str):
     def parse(ctx, param, value):
         out = []
         for text in value if isinstance(value, tuple) else (value,):
@@ -113,9 +113,9 @@ def floor_readings(floor: Floor, loads: list[tuple[float, float, float]], pose: 
 
 @cli.command()
 @click.argument("config")
-@click.option("--load", "loads", multiple=True, callback=_triple("--load", "X,Y,NEWTONS"), metavar="X,Y,NEWTONS",
+@click.option("--load", "loads", multiple=True, callback=_triple("X,Y,NEWTONS"), metavar="X,Y,NEWTONS",
               help="A point load [m, m, N, downward]; repeat for several.")
-@click.option("--pose", callback=_triple("--pose", "X,Y,THETA"), metavar="X,Y,THETA",
+@click.option("--pose", callback=_triple("X,Y,THETA"), metavar="X,Y,THETA",
               help="The config's robot at this pose [m, m, rad].")
 @click.option("--json", "as_json", is_flag=True, help="Print a JSON object instead of a table.")
 @click.option("--plot", type=click.Path(dir_okay=False, path_type=Path), help="Write the stress field to this PNG.")
@@ -328,7 +328,7 @@ def _progress(total: int, label: str):
 @click.option("--resample-threshold", type=click.FloatRange(0, 1, min_open=True), help="Resample when ESS < this x N.")
 @click.option("--recovery/--no-recovery", default=None, help="pf: relocalize when lost (default: the config's).")
 @click.option("--top-k", type=click.IntRange(min=1), help="Use only the k largest readings of each frame (the paper: 4).")
-@click.option("--initial-pose", callback=_triple("--initial-pose", "X,Y,THETA"), metavar="X,Y,THETA",
+@click.option("--initial-pose", callback=_triple("X,Y,THETA"), metavar="X,Y,THETA",
               help="Start pose for ekf, dead-reckoning and cop (default: from the first frame).")
 @click.option("--velocity-noise", type=click.FloatRange(min=0, min_open=True), help="Override [motion] [m/s].")
 @click.option("--yaw-rate-noise", type=click.FloatRange(min=0, min_open=True), help="Override [motion] [rad/s].")
@@ -496,12 +496,12 @@ def groundtruth(source, tag_id, references, fps, time_offset, heading_offset, ta
 
 
 def _calibration(path, cfg):
-    from floorloc.calibration import load_calibration
+    from floorloc.calibration import load_calibration  # the bench commands import their modules lazily
 
     return load_calibration(path, cfg)
 
 
-def _reader(port, cfg, **kw):
+def _reader(port, **kw):
     from floorloc.io.serial import FrameReader
 
     return FrameReader(port, **kw)
@@ -573,7 +573,7 @@ def calibrate(port, config, mass, fit_floor, out):
     def ask(message):
         click.prompt(message, default="", show_default=False, prompt_suffix=" ")
 
-    with _reader(port, cfg, frame_timeout=5.0) as reader:
+    with _reader(port, frame_timeout=5.0) as reader:
         report = guided_calibration(reader, fl, mass, ask, click.echo,
                                     fit_points=default_fit_points(fl) if fit_floor else ())
     report.calibration.save(out, note=f"floorloc calibrate, {mass:g} kg")
@@ -598,7 +598,7 @@ def record(port, config, calibration_path, out, max_frames):
 
     cfg = load_config(config)
     cal = _calibration(calibration_path, cfg)
-    with _reader(port, cfg) as reader:
+    with _reader(port) as reader:
         summary = run_record(reader, Floor(cfg), cal, out, max_frames=max_frames)
         stats = reader.stats
     click.echo(f"recording in {out / 'frames.csv'}: {summary['frames_kept']} frames kept; the reader saw "
@@ -638,7 +638,7 @@ def live(port, config, calibration_path, method, particles, seed, latency, out, 
                   end="\r" if err.is_terminal else "\n", highlight=False)
 
     opts = _options(particles=particles, latency=latency)
-    with _reader(port, cfg) as reader:
+    with _reader(port) as reader:
         summary = run_live(reader, fl, cal, emit, method=method, options=opts, seed=seed, tum_path=out,
                            status=status, max_frames=max_frames)
         stats = reader.stats

@@ -57,7 +57,6 @@ class Options:
     max_yaw_rate: float = 2.0  # rad/s
     outlier_prob: float = 1e-3  # pf only: weight of the broad outlier component per sensor
     latency: float | None = None  # s the readings lag their timestamps (None: the config's [filter])
-    extra: dict = field(default_factory=dict)
 
 
 @dataclass(frozen=True)

@@ -114,10 +114,9 @@ class ParticleFilter:
     def step(self, control, z: np.ndarray, dt: float) -> Estimate:
         """Advance one frame: control (v, omega) or None, readings z (S,), dt [s]."""
         z = np.asarray(z, dtype=float)
-        self._z = z
         if self.particles is None:
             x, ll, steps = self._global(z)
-            return self._finish(x, ll, steps=steps, relocalized=False)
+            return self._finish(x, ll, z, steps=steps, relocalized=False)
         x = self.motion.propagate(self.particles, control, dt, self.rng)
         ll = self.measurement.log_likelihood(x, z)
         lw = self.log_weights + ll
@@ -129,7 +128,7 @@ class ParticleFilter:
             ll, relocalized = lw, True
         elif self.relocalization is not None:
             x, lw, ll, relocalized, steps = self._maybe_relocalize(x, lw, ll, z)
-        return self._finish(x, lw, steps=steps, relocalized=relocalized, chi2_ll=ll)
+        return self._finish(x, lw, z, steps=steps, relocalized=relocalized, chi2_ll=ll)
 
     def reset(self) -> None:
         """Forget everything; the next step starts from the initializer."""
@@ -141,14 +140,14 @@ class ParticleFilter:
 
     # ------------------------------------------------------------------ internals
 
-    def _finish(self, x, lw, steps=0, relocalized=False, force_resample=None, chi2_ll=None) -> Estimate:
+    def _finish(self, x, lw, z, steps=0, relocalized=False, chi2_ll=None) -> Estimate:
         w = _normalize(lw)
         if not np.isfinite(w).all():  # even a fresh cloud found nothing on the plate
             w = np.full(len(x), 1.0 / len(x))
         ess = effective_sample_size(w)
         mean, cov = weighted_mean_cov(x, w)
-        chi2 = self._best_chi2(x, chi2_ll if chi2_ll is not None else lw, self._z)
-        resampled = ess < self.resample_threshold * len(x) if force_resample is None else force_resample
+        chi2 = self._best_chi2(x, chi2_ll if chi2_ll is not None else lw, z)
+        resampled = ess < self.resample_threshold * len(x)
         if resampled:
             idx = self.resample(w, self.rng)
             x, lw = x[idx], np.zeros(len(idx))

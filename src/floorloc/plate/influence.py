@@ -95,17 +95,10 @@ class InfluenceField:
         -> (M, S) [N or Pa].  A pose with any wheel off the plate gives a NaN row.
         ``out`` (M, S) may be passed to avoid an allocation.
         """
-        poses = np.ascontiguousarray(poses, dtype=float).reshape(-1, 3)
+        poses, wheels, loads = _robot_arrays(poses, wheels, loads)
         if out is None:
             out = np.empty((poses.shape[0], self.n_sensors))
-        _pose_readings(
-            poses,
-            np.ascontiguousarray(wheels, dtype=float).reshape(-1, 2),
-            np.ascontiguousarray(loads, dtype=float).ravel(),
-            self._grid,
-            self.coeffs,
-            out,
-        )
+        _pose_readings(poses, wheels, loads, self._grid, self.coeffs, out)
         return out
 
     def pose_log_likelihood(
@@ -125,13 +118,13 @@ class InfluenceField:
         so a spiking channel costs a particle a bounded penalty, not its life.
         Fused with the evaluator, so no (M, S) array is formed.
         """
-        poses = np.ascontiguousarray(poses, dtype=float).reshape(-1, 3)
+        poses, wheels, loads = _robot_arrays(poses, wheels, loads)
         if out is None:
             out = np.empty(poses.shape[0])
         _pose_log_likelihood(
             poses,
-            np.ascontiguousarray(wheels, dtype=float).reshape(-1, 2),
-            np.ascontiguousarray(loads, dtype=float).ravel(),
+            wheels,
+            loads,
             self._grid,
             self.coeffs,
             np.ascontiguousarray(z, dtype=float).ravel(),
@@ -173,6 +166,13 @@ class InfluenceField:
             if int(z["format"]) != CACHE_FORMAT:
                 raise ValueError(f"cache format {int(z['format'])}, expected {CACHE_FORMAT}")
             return cls(z["xs"], z["ys"], np.ascontiguousarray(z["coeffs"]), tuple(str(s) for s in z["sensor_ids"]), str(z["key"]))
+
+
+def _robot_arrays(poses, wheels, loads):
+    """poses (M, 3), wheels (n, 2), loads (n,) as the contiguous float arrays the kernels take."""
+    return (np.ascontiguousarray(poses, dtype=float).reshape(-1, 3),
+            np.ascontiguousarray(wheels, dtype=float).reshape(-1, 2),
+            np.ascontiguousarray(loads, dtype=float).ravel())
 
 
 def default_cache_dir() -> Path:
