@@ -278,3 +278,83 @@ def pedestal_figure(cfg, load_points, load_forces, readings, path, footprint=Non
     ax.set_ylabel("y [m]")
     fig.tight_layout()
     return _save(fig, path)
+
+
+def _sensors_and_supports(ax, cfg) -> None:
+    """The floor's outline, load cells (triangles), stress sensors (diamonds) and plain supports (squares)."""
+    lx, ly = cfg.extent
+    ax.add_patch(Rectangle((0, 0), lx, ly, fill=False, color="0.3", lw=1))
+    for kind, marker in (("load_cell", "^"), ("stress", "D")):
+        pts = np.array([s.position for s in cfg.sensors if s.kind == kind]).reshape(-1, 2)
+        if len(pts):
+            ax.plot(pts[:, 0], pts[:, 1], marker, ms=7, mfc="white", mec="black", ls="", label=kind.replace("_", " "))
+    sup = np.array([s.position for s in cfg.supports]).reshape(-1, 2)
+    if len(sup):
+        ax.plot(sup[:, 0], sup[:, 1], "s", ms=6, mfc="0.6", mec="black", ls="", label="support")
+    ax.set_aspect("equal")
+    ax.set_xlim(-0.02 * lx, 1.02 * lx)
+    ax.set_ylim(-0.02 * ly, 1.02 * ly)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+
+
+def bound_map_figure(cfg, bmap, path) -> Path:
+    """The two maps of ``floorloc.design.bounds.BoundMap``: the single-frame position bound (mean over
+    headings) [mm] and the ambiguity (smallest chi^2 to a pose >= 5 cm or 10 degrees away, log scale), with
+    the floor's sensors and supports; white where the robot does not fit."""
+    from matplotlib.colors import LogNorm
+
+    s = bmap.summary()
+    fig = Figure(figsize=(11.0, 4.8))
+    axes = fig.subplots(1, 2)
+    m = axes[0].pcolormesh(bmap.xs, bmap.ys, s["position_mean"] * 1e3, shading="nearest", cmap="viridis")
+    fig.colorbar(m, ax=axes[0], label="position bound, mean over headings [mm]")
+    amb = s["ambiguity_min"]
+    finite = amb[np.isfinite(amb) & (amb > 0)]
+    norm = LogNorm(vmin=max(finite.min(), 1e-3), vmax=finite.max()) if finite.size else None
+    m = axes[1].pcolormesh(bmap.xs, bmap.ys, np.where(amb > 0, amb, np.nan), shading="nearest", cmap="magma", norm=norm)
+    fig.colorbar(m, ax=axes[1], label="ambiguity: smallest chi^2 to another pose")
+    twin = " (half-turn twin left out)" if bmap.symmetric else ""
+    for ax, title in zip(axes, ("single-frame position bound", "ambiguity" + twin)):
+        _sensors_and_supports(ax, cfg)
+        ax.set_title(title, fontsize=9)
+    axes[1].legend(loc="lower right", fontsize=7, framealpha=0.8)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def design_figure(cfg, chosen: np.ndarray, candidates: np.ndarray, others: dict, path) -> Path:
+    """A designed layout: candidates (C, 2) [m] as dots, the chosen cells (N, 2) as triangles, and the
+    layouts compared with it (``others``: label -> (K, 2) positions) as hollow markers."""
+    fig = Figure(figsize=(7.2, 6.0))
+    ax = fig.subplots()
+    lx, ly = cfg.extent
+    ax.add_patch(Rectangle((0, 0), lx, ly, fill=False, color="0.3", lw=1))
+    ax.plot(candidates[:, 0], candidates[:, 1], ".", ms=2, color="0.7", ls="", label="candidates")
+    for (label, pts), marker in zip(others.items(), ("o", "s", "D", "v")):
+        pts = np.asarray(pts).reshape(-1, 2)
+        ax.plot(pts[:, 0], pts[:, 1], marker, ms=10, mfc="none", mec=colour(label), ls="", label=label)
+    ax.plot(chosen[:, 0], chosen[:, 1], "^", ms=9, color="tab:red", ls="", label="chosen")
+    ax.set_aspect("equal")
+    ax.set_xlim(-0.02 * lx, 1.02 * lx)
+    ax.set_ylim(-0.02 * ly, 1.02 * ly)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    _legend_beside(ax)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def cell_count_figure(counts, bounds: dict, path) -> Path:
+    """Design bound [mm] against the number of load cells, one line per layout family (label -> (K,) [m],
+    NaN where the family has no admissible layout)."""
+    fig = Figure(figsize=(6.0, 4.2))
+    ax = fig.subplots()
+    for label, b in bounds.items():
+        ax.plot(counts, np.asarray(b) * 1e3, "o-", label=label, color=colour(label))
+    ax.set_xlabel("load cells")
+    ax.set_ylabel("design bound: mean single-frame position bound [mm]")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return _save(fig, path)

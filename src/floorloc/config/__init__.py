@@ -57,6 +57,9 @@ class Plate(_Frozen):
     poisson_ratio: float = Field(ge=0, lt=0.5)
     element_size: float = Field(gt=0, description="largest element edge [m]")
     edges: Edges
+    density: float | None = Field(
+        default=None, gt=0, description="[kg/m^3]; the plate's self-weight holds the load cells down (tared out)"
+    )
 
     @field_validator("size")
     @classmethod
@@ -98,6 +101,7 @@ class LoadCell(_SensorBase):
 
     kind: Literal["load_cell"]
     stiffness: float = Field(gt=0, description="[N/m]")
+    capacity: float | None = Field(default=None, gt=0, description="rated load [N]")
     unit: ClassVar[str] = "N"
 
 
@@ -280,9 +284,9 @@ class FloorConfig(_Frozen):
         # the influence fields cached under the earlier keys stay valid.
         both = {"stiffness": None, "component": None}
         desc = {
-            "plate": self.plate.model_dump(mode="json"),
+            "plate": self.plate.model_dump(mode="json", exclude={"density"}),  # tared out: no field changes
             "supports": [s.model_dump(mode="json") for s in self.supports],
-            "sensors": [both | s.model_dump(mode="json", exclude={"noise_std"}) for s in self.sensors],
+            "sensors": [both | s.model_dump(mode="json", exclude={"noise_std", "capacity"}) for s in self.sensors],
         }
         return hashlib.sha256(json.dumps(desc, sort_keys=True).encode()).hexdigest()
 
