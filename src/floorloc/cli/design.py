@@ -95,3 +95,93 @@ def map_command(config, robot, resolution, headings, plot, json_path):
     if bmap.symmetric:
         console.print(f"half-turn twin (same readings by symmetry): chi^2 <= {np.nanmax(bmap.twin):.3g}, left out")
     console.print(f"maps written to {plot}" + (f", grids to {json_path}" if json_path else ""))
+
+
+def _candidates(text: str, extent):
+    """--candidates grid:SPACING | FILE -> (points (C, 2) [m], the file read or None)."""
+    from floorloc.design.layout import grid_candidates, read_candidates
+
+    if text.startswith("grid:"):
+        try:
+            spacing = float(text.split(":", 1)[1])
+        except ValueError:
+            raise click.BadParameter(f"{text!r}: expected grid:SPACING in metres", param_hint="--candidates") from None
+        return grid_candidates(extent, spacing), None
+    return read_candidates(text, extent), text
+
+
+@cli.command("design")
+@click.argument("config")
+@click.option("--sensors", "n", type=click.IntRange(min=1), required=True, help="Sensors of --kind in the layout.")
+@click.option("--kind", type=click.Choice(["load_cell", "stress"]), default="load_cell", show_default=True)
+@click.option(
+    "--candidates",
+    default="grid:0.05",
+    show_default=True,
+    metavar="grid:SPACING|FILE",
+    help="Where a sensor may go: a grid over the floor [m], or a file of x, y lines.",
+)
+@click.option("--keep", default="", metavar="ID,...", help="Input sensors to keep where they are (counted in N).")
+@click.option("--out", type=FILE, required=True, help="Write the config with the designed layout here (TOML).")
+@click.option("--plot", type=FILE, help="Write the layout and the ones compared with it to this PNG.")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Seed of the design poses.")
+@click.option("--poses", "n_poses", type=click.IntRange(min=10), default=400, show_default=True)
+@click.option("--stiffness", type=POSITIVE, help="New load cells' stiffness [N/m] (default: the config's first).")
+@click.option("--noise-std", type=POSITIVE, help="New sensors' noise [N or Pa] (default: the config's first).")
+@click.option("--capacity", type=POSITIVE, help="New load cells' rated load [N] (default: the config's first).")
+def design_command(config, n, kind, candidates, keep, out, plot, seed, n_poses, stiffness, noise_std, capacity):
+    """Choose N sensor positions on the floor in CONFIG that minimize the design bound (the mean single-frame
+    position bound over reachable poses), every load cell in compression and within its capacity."""
+    import tomli_w
+
+    from floorloc.config import parse_config, read_toml
+    from floorloc.design import layout as lay
+
+    cfg = load_config(config)
+    points, cand_file = _candidates(candidates, cfg.extent)
+    inputs = (config,) + ((cand_file,) if cand_file else ())
+    check_output_file(out, "--out", inputs=inputs)
+    check_output_file(plot, "--plot", inputs=inputs + (out,))
+    keep_ids = tuple(k for k in keep.split(",") if k)
+    problem = lay.setup(cfg, n, kind, points, keep_ids, seed, n_poses, stiffness, noise_std, capacity)
+    result = lay.greedy_swap(problem.model, problem.free, problem.start, problem.n_choose, kind)
+    model = problem.model
+    raw = read_toml(config)
+    doc = lay.layout_config(raw, problem, result.chosen)
+    parse_config(doc, source=f"{out} (designed)")  # what is written is a valid floor
+    text = f"# floorloc design --sensors {n} --kind {kind} --candidates {candidates} --seed {seed}\n" + tomli_w.dumps(
+        doc
+    )
+    own_bound, own_low, own_spare = lay.direct_figures(cfg, model.poses, model.check)
+    grids = lay.best_of(problem, lay.regular_grids(problem, problem.n_choose)) if not keep_ids else None
+    efi = lay.finish(model, lay.effective_independence(model, problem.free, n, kind), kind)
+    if plot:
+        from floorloc.plots import design_figure
+
+        others = {"input": [s.position for s in cfg.sensors if s.kind == kind]}
+        if grids:
+            others["grid"] = [model.slots[i].position for i in grids[1].chosen]
+        others["EfI"] = [model.slots[i].position for i in efi.chosen]
+        chosen = np.array([model.slots[i].position for i in result.chosen])
+        design_figure(cfg, chosen, problem.candidates, others, plot)
+    write_text(out, text)
+    console = Console()
+    console.print(f"{cfg.name or config}: {n} {kind} sensors from {len(problem.free)} candidate slots, seed {seed}")
+    for line in result.steps:
+        console.print(f"  {line}")
+    console.print(f"  {result.evaluations:,} layouts evaluated in {result.seconds:.1f} s")
+
+    def row(label, bound, low, spare):
+        ok = (np.min(low, initial=np.inf) > 0) and (np.min(spare, initial=np.inf) >= 0)
+        margin = f"least compression {np.min(low, initial=np.inf):.3g} N" if kind == "load_cell" else ""
+        verdict = "admissible" if ok else "NOT admissible"
+        console.print(f"design bound {bound * 1e3:8.4f} mm  {label} ({verdict}{', ' + margin if margin else ''})")
+
+    row("chosen", result.bound, result.compression, result.spare_capacity)
+    row("input's own layout", own_bound, own_low, own_spare)
+    if grids:
+        row(f"best regular grid: {grids[0]}", grids[1].bound, grids[1].compression, grids[1].spare_capacity)
+    else:
+        console.print("no regular grid of this count on the candidates" if not keep_ids else "")
+    row("effective independence (Kammer)", efi.bound, efi.compression, efi.spare_capacity)
+    console.print(f"layout written to {out}" + (f", figure to {plot}" if plot else ""))
