@@ -500,7 +500,24 @@ INPUT_CASES = {
         1,
         "N must be at most 1,000,000",
     ),
+    "design: a candidate off the floor": (
+        lambda t, r: ["design", SIM, "--sensors", "4", "--candidates", _text(t / "c.txt", "0.5, 0.5\n1.5 0.2\n"),
+                      "--out", t / "layout.toml"],  # fmt: skip
+        1,
+        "c.txt:2: (1.5, 0.2) is off the floor [0, 1.2] x [0, 1.2]",
+    ),
+    "design: more sensors than candidates": (
+        lambda t, r: ["design", SIM, "--sensors", "12", "--candidates", "grid:0.6", "--out", t / "layout.toml"],
+        1,
+        "--sensors 12: more than the 9 candidates",
+    ),
 }
+
+
+def _text(path: Path, text: str) -> Path:
+    """path, written with text."""
+    path.write_text(text)
+    return path
 
 
 def _stress_floor(tmp: Path) -> Path:
