@@ -511,6 +511,17 @@ INPUT_CASES = {
         1,
         "--sensors 12: more than the 9 candidates",
     ),
+    "sweep: an unknown key": (
+        lambda t, r: ["sweep", _text(t / "s.toml", "seeds = 2\nsedes = 3\n"), "--out", t / "sweep"],
+        1,
+        "s.toml: sedes: unknown key (expected one of configs, trajectories,",
+    ),
+    "sweep: an unreachable scheduler": (
+        lambda t, r: ["sweep", _text(t / "s.toml", "seeds = 1\n"), "--out", t / "sweep", "--scheduler",
+                      "tcp://127.0.0.1:9"],  # fmt: skip
+        1,
+        "--scheduler tcp://127.0.0.1:9: ",
+    ),
 }
 
 

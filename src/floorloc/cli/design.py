@@ -9,7 +9,7 @@ import numpy as np
 from rich.console import Console
 
 from floorloc.cli import cli
-from floorloc.cli.options import FILE, POSITIVE
+from floorloc.cli.options import FILE, FOLDER, POSITIVE
 from floorloc.config import load_config
 from floorloc.errors import FloorlocError
 from floorloc.io.files import check_output_file, write_text
@@ -144,7 +144,7 @@ def design_command(config, n, kind, candidates, keep, out, plot, seed, n_poses, 
     check_output_file(plot, "--plot", inputs=inputs + (out,))
     keep_ids = tuple(k for k in keep.split(",") if k)
     problem = lay.setup(cfg, n, kind, points, keep_ids, seed, n_poses, stiffness, noise_std, capacity)
-    result = lay.greedy_swap(problem.model, problem.free, problem.start, problem.n_choose, kind)
+    result = lay.search(problem)
     model = problem.model
     raw = read_toml(config)
     doc = lay.layout_config(raw, problem, result.chosen)
@@ -185,3 +185,38 @@ def design_command(config, n, kind, candidates, keep, out, plot, seed, n_poses, 
         console.print("no regular grid of this count on the candidates" if not keep_ids else "")
     row("effective independence (Kammer)", efi.bound, efi.compression, efi.spare_capacity)
     console.print(f"layout written to {out}" + (f", figure to {plot}" if plot else ""))
+
+
+@cli.command("sweep")
+@click.argument("spec")
+@click.option("--out", type=FOLDER, required=True, help="Folder of results.csv (appended, resumable) and table.txt.")
+@click.option("--workers", type=click.IntRange(min=1), help="Local worker processes (default: this machine's cores).")
+@click.option("--scheduler", metavar="ADDRESS", help="Run on this Dask scheduler instead (tcp://HOST:8786).")
+def sweep_command(spec, out, workers, scheduler):
+    """Run every task of the sweep SPEC (a TOML file; see floorloc.sweep) not yet in OUT/results.csv, then
+    print and write the pooled accuracy table."""
+    import os
+
+    from floorloc import sweep
+    from floorloc.cli.options import LazyProgress
+    from floorloc.io.files import check_output_dir
+
+    if workers is not None and scheduler is not None:
+        raise click.UsageError("give --workers or --scheduler, not both")
+    check_output_dir(out, "--out", files=(sweep.RESULTS, sweep.TABLE))
+    tasks = sweep.load_spec(spec)
+    sweep.finished_rows(out)  # a foreign results.csv is refused before any work
+    client = sweep.connect(scheduler) if scheduler else None
+    where = f"Dask scheduler {scheduler}" if client else f"{workers or os.cpu_count() or 1} local workers"
+    try:
+        with LazyProgress(len(tasks), f"sweep on {where}") as advance:
+            rows, ran = sweep.run_sweep(
+                tasks, out, workers or os.cpu_count() or 1, client, progress=lambda d, n: d and advance(d)
+            )
+    finally:
+        if client is not None:
+            client.close()
+    text = sweep.table_text(sweep.pooled(tasks, rows))
+    write_text(out / sweep.TABLE, text)
+    click.echo(f"{len(tasks)} tasks, {ran} run now, {len(tasks) - ran} already in {out / sweep.RESULTS}")
+    click.echo(text, nl=False)

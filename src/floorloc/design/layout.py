@@ -455,6 +455,15 @@ def greedy_swap(model: LayoutModel, free: list[int], start: list[int], n: int, k
         chosen.append(c)
         obj, b, v = evaluate(model, chosen, kind)
         steps.append(f"add slot {c} at {_xy(model, c)}: bound {b * 1e3:.4f} mm, violation {v:.3g} N")
+    chosen = swap_moves(model, free, chosen, kind, steps)
+    return finish(model, chosen, kind, steps, time.perf_counter() - t0)
+
+
+def swap_moves(model: LayoutModel, free: list[int], chosen: list[int], kind: str, steps: list[str]) -> list[int]:
+    """Best-improvement exchange: replace the one chosen slot by the one free slot that lowers the
+    objective most, every pair scored at once (``objectives_adding``); until no swap helps."""
+    chosen = list(chosen)
+    obj, b, v = evaluate(model, chosen, kind)
     for sweep in range(MAX_SWAP_PASSES):
         best = (obj, None, None)
         outside = np.array([c for c in free if c not in chosen], dtype=int)
@@ -473,7 +482,26 @@ def greedy_swap(model: LayoutModel, free: list[int], start: list[int], n: int, k
         chosen = [c if x == i else x for x in chosen]
         obj, b, v = evaluate(model, chosen, kind)
         steps.append(f"swap {_xy(model, i)} -> {_xy(model, c)}: bound {b * 1e3:.4f} mm, violation {v:.3g} N")
-    return finish(model, chosen, kind, steps, time.perf_counter() - t0)
+    return chosen
+
+
+def search(problem: Problem) -> Design:
+    """The layout search: from the corner start (greedy, then swaps) and from the best regular grid of the
+    count on the candidates, when there is one (swaps); the better answer, admissible first."""
+    model, kind = problem.model, problem.kind
+    t0 = time.perf_counter()
+    runs = [greedy_swap(model, problem.free, problem.start, problem.n_choose, kind)]
+    runs[0].steps.insert(0, "from the corners:")
+    has_kept = any(s.kept is not None for s in model.slots)
+    grid = None if has_kept else best_of(problem, regular_grids(problem, problem.n_choose))
+    if grid is not None:
+        steps = [f"from the best regular grid ({grid[0]}): bound {grid[1].bound * 1e3:.4f} mm"]
+        chosen = swap_moves(model, problem.free, grid[1].chosen, kind, steps)
+        runs.append(finish(model, chosen, kind, steps))
+    best = min(runs, key=lambda d: (d.violation > 0, d.violation, d.bound))
+    best.steps = [line for d in runs for line in d.steps]
+    best.evaluations, best.seconds = model.evaluations, time.perf_counter() - t0
+    return best
 
 
 def finish(model: LayoutModel, chosen, kind: str, steps=(), seconds: float = 0.0) -> Design:

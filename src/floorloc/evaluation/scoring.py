@@ -139,7 +139,8 @@ def score_seed(
     methods: tuple[str, ...] = ("pf",),
     duration: float = 10.0,
     particles: int | None = None,
-    config: str | os.PathLike | None = None,
+    config=None,
+    trajectory: str = TABLE_TRAJECTORY,
 ) -> dict[str, dict]:
     """Simulate one run of a scenario and score each method on it: {method: ``score_run``'s row}.
 
@@ -148,28 +149,32 @@ def score_seed(
     methods: the ``localization.METHODS`` to score.
     duration [s]: of a TABLE_TRAJECTORY at TABLE_RATE.
     particles: None for the config's [filter].
-    config: a floor file (default the shipped examples/paper_sim.toml).
+    config: a floor file (default the shipped examples/paper_sim.toml) or a validated ``FloorConfig``.
+    trajectory: a ``floorloc.sim.TRAJECTORIES`` kind other than waypoints.
 
     No method is given a start pose.  dead-reckoning is skipped without controls.  Each row also
     carries ``seconds``, the method's wall time on the run.
     """
     # Above the filters: the simulator and the methods are imported here, not at module level
     # (localization itself imports this module).
-    from floorloc.config import load_config
+    from floorloc.config import FloorConfig, load_config
     from floorloc.floor import Floor
     from floorloc.localization import Options, localize
     from floorloc.sim import simulate
 
     if scenario not in SCENARIOS:
         raise FloorlocError(f"unknown scenario {scenario!r}, expected one of {', '.join(SCENARIOS)}")
-    cfg = load_config(config if config is not None else _shipped("paper_sim.toml"))
+    if isinstance(config, FloorConfig):
+        cfg = config
+    else:
+        cfg = load_config(config if config is not None else _shipped("paper_sim.toml"))
     if cfg.motion is None:
         raise FloorlocError("the config has no [motion] section, which the simulation and the PCRB need")
     floor = Floor(cfg)
     kidnap = duration / 2 if scenario == "kidnap" else None
     run = simulate(
         floor,
-        TABLE_TRAJECTORY,
+        trajectory,
         duration,
         TABLE_RATE,
         rng=np.random.default_rng(seed),
