@@ -331,9 +331,11 @@ def design_figure(cfg, chosen: np.ndarray, candidates: np.ndarray, others: dict,
     lx, ly = cfg.extent
     ax.add_patch(Rectangle((0, 0), lx, ly, fill=False, color="0.3", lw=1))
     ax.plot(candidates[:, 0], candidates[:, 1], ".", ms=2, color="0.7", ls="", label="candidates")
-    for (label, pts), marker in zip(others.items(), ("o", "s", "D", "v")):
+    for (label, pts), marker, c in zip(
+        others.items(), ("o", "s", "D", "v"), ("0.3", "tab:blue", "tab:cyan", "tab:olive")
+    ):
         pts = np.asarray(pts).reshape(-1, 2)
-        ax.plot(pts[:, 0], pts[:, 1], marker, ms=10, mfc="none", mec=colour(label), ls="", label=label)
+        ax.plot(pts[:, 0], pts[:, 1], marker, ms=10, mfc="none", mec=c, ls="", label=label)
     ax.plot(chosen[:, 0], chosen[:, 1], "^", ms=9, color="tab:red", ls="", label="chosen")
     ax.set_aspect("equal")
     ax.set_xlim(-0.02 * lx, 1.02 * lx)
@@ -350,10 +352,11 @@ def cell_count_figure(counts, bounds: dict, path) -> Path:
     NaN where the family has no admissible layout)."""
     fig = Figure(figsize=(6.0, 4.2))
     ax = fig.subplots()
-    for label, b in bounds.items():
-        ax.plot(counts, np.asarray(b) * 1e3, "o-", label=label, color=colour(label))
+    for (label, b), c in zip(bounds.items(), ("tab:red", "0.35", "tab:cyan", "tab:olive")):
+        ax.plot(counts, np.asarray(b) * 1e3, "o-", label=label, color=c)
     ax.set_xlabel("load cells")
-    ax.set_ylabel("design bound: mean single-frame position bound [mm]")
+    ax.set_ylabel("design bound [mm]")
+    ax.set_title("mean single-frame position bound over reachable poses (admissible layouts)", fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()

@@ -181,8 +181,8 @@ def design_command(config, n, kind, candidates, keep, out, plot, seed, n_poses, 
     row("input's own layout", own_bound, own_low, own_spare)
     if grids:
         row(f"best regular grid: {grids[0]}", grids[1].bound, grids[1].compression, grids[1].spare_capacity)
-    else:
-        console.print("no regular grid of this count on the candidates" if not keep_ids else "")
+    elif not keep_ids:
+        console.print("no regular grid of this count on the candidates")
     row("effective independence (Kammer)", efi.bound, efi.compression, efi.spare_capacity)
     console.print(f"layout written to {out}" + (f", figure to {plot}" if plot else ""))
 
