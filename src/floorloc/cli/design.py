@@ -113,7 +113,13 @@ def _candidates(text: str, extent):
 @cli.command("design")
 @click.argument("config")
 @click.option("--sensors", "n", type=click.IntRange(min=1), required=True, help="Sensors of --kind in the layout.")
-@click.option("--kind", type=click.Choice(["load_cell", "stress"]), default="load_cell", show_default=True)
+@click.option(
+    "--kind",
+    type=click.Choice(["load_cell", "stress"]),
+    default="load_cell",
+    show_default=True,
+    help="What to place: load cells (they hold the plate) or stress gauges (they do not).",
+)
 @click.option(
     "--candidates",
     default="grid:0.05",
@@ -125,7 +131,14 @@ def _candidates(text: str, extent):
 @click.option("--out", type=FILE, required=True, help="Write the config with the designed layout here (TOML).")
 @click.option("--plot", type=FILE, help="Write the layout and the ones compared with it to this PNG.")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Seed of the design poses.")
-@click.option("--poses", "n_poses", type=click.IntRange(min=10), default=400, show_default=True)
+@click.option(
+    "--poses",
+    "n_poses",
+    type=click.IntRange(min=10),
+    default=400,
+    show_default=True,
+    help="Reachable poses the design bound averages over.",
+)
 @click.option("--stiffness", type=POSITIVE, help="New load cells' stiffness [N/m] (default: the config's first).")
 @click.option("--noise-std", type=POSITIVE, help="New sensors' noise [N or Pa] (default: the config's first).")
 @click.option("--capacity", type=POSITIVE, help="New load cells' rated load [N] (default: the config's first).")
