@@ -87,3 +87,27 @@ def test_design_command_writes_a_floor_with_the_chosen_cells(tmp_path):
     assert [s["id"] for s in doc["sensors"]] == ["d1", "d2", "d3", "d4"]
     assert doc["plate"]["density"] == PLYWOOD and doc["robot"]["mass"] == 10.0
     assert "chosen (admissible" in res.output and "best regular grid: 2 x 2" in res.output
+
+
+def test_stress_gauges_on_kept_cells_read_as_the_fem_and_only_add_information():
+    cfg = parse_config(_plywood_sim())
+    keep = ("s1", "s3", "s7", "s9")
+    pr = lay.setup(cfg, 2, "stress", lay.grid_candidates(cfg.extent, 0.3), keep=keep, n_poses=30, noise_std=2000.0)
+    model = pr.model
+    result = lay.search(pr)
+    assert len(result.chosen) == 2 and all(model.slots[i].kind == "stress" for i in result.chosen)
+    _, kept_only, _ = lay.evaluate(model, [], "stress")
+    assert result.bound < kept_only  # the structure is the same; two gauges more can only add information
+    out = parse_config(lay.layout_config(cfg.model_dump(mode="json", exclude_none=True), pr, result.chosen))
+    assert out.sensor_ids == [*keep, "d1", "d2"] and out.sensors[4].kind == "stress"
+    measured = lay.measured_slots(model, result.chosen, "stress")
+    woodbury = model.readings(measured, lay.layout_cells(model, result.chosen, "stress"), model.poses[:2])
+    direct = np.array([Floor(out).direct_readings(pose=p)[3] for p in model.poses[:2]])
+    by_id = {s.kept: k for k, s in enumerate(model.slots[i] for i in measured) if s.kept}
+    np.testing.assert_allclose(woodbury[:, [by_id[k] for k in keep]], direct[:, :4], rtol=1e-9)
+    gauges = (4, 5)  # d1, d2
+    pos = [tuple(out.sensors[k].position) for k in gauges]
+    col = [next(j for j, i in enumerate(measured) if tuple(np.round(model.slots[i].position, 12)) == p
+                and model.slots[i].kind == "stress" and model.slots[i].component == out.sensors[k].component)
+           for p, k in zip(pos, gauges)]  # fmt: skip
+    np.testing.assert_allclose(woodbury[:, col], direct[:, 4:], rtol=1e-9)
