@@ -111,3 +111,19 @@ def test_stress_gauges_on_kept_cells_read_as_the_fem_and_only_add_information():
                 and model.slots[i].kind == "stress" and model.slots[i].component == out.sensors[k].component)
            for p, k in zip(pos, gauges)]  # fmt: skip
     np.testing.assert_allclose(woodbury[:, col], direct[:, 4:], rtol=1e-9)
+
+
+def test_a_deflection_limit_is_honoured_and_the_updated_deflection_is_the_fems():
+    data = _plywood_sim()
+    data["plate"]["max_deflection"] = 3.0e-4  # m: the best 3 x 2 grid bends 0.27 mm, the unlimited search 0.63
+    data["plate"]["element_size"] = 0.1  # a coarse mesh: every node's field is solved for
+    cfg = parse_config(data)
+    pr = lay.setup(cfg, 6, "load_cell", lay.grid_candidates(cfg.extent, 0.2), seed=3, n_poses=40)
+    result = lay.search(pr)
+    assert result.admissible and result.deflection <= 3.0e-4
+    grid = lay.best_of(pr, lay.regular_grids(pr, 6))[1]
+    assert grid.admissible and result.bound < grid.bound
+    out = parse_config(lay.layout_config(cfg.model_dump(mode="json", exclude_none=True), pr, result.chosen))
+    assert lay.direct_deflection(out, pr.model.check) == pytest.approx(result.deflection, rel=1e-9)
+    corners = [i for i in pr.free if pr.model.slots[i].position in ((0.0, 0.0), (1.2, 0.0), (0.0, 1.2), (1.2, 1.2))]
+    assert lay.finish(pr.model, corners[:4] + pr.free[50:52], "load_cell").deflection_excess > 0  # a sagging middle

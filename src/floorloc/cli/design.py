@@ -166,6 +166,8 @@ def design_command(config, n, kind, candidates, keep, out, plot, seed, n_poses, 
         doc
     )
     own_bound, own_low, own_spare = lay.direct_figures(cfg, model.poses, model.check)
+    limit = cfg.plate.max_deflection
+    own_defl = lay.direct_deflection(cfg, model.check) if limit is not None else None
     grids = lay.best_of(problem, lay.regular_grids(problem, problem.n_choose)) if not keep_ids else None
     efi = lay.finish(model, lay.effective_independence(model, problem.free, n, kind), kind)
     if plot:
@@ -184,19 +186,23 @@ def design_command(config, n, kind, candidates, keep, out, plot, seed, n_poses, 
         console.print(f"  {line}")
     console.print(f"  {result.evaluations:,} layouts evaluated in {result.seconds:.1f} s")
 
-    def row(label, bound, low, spare):
+    def row(label, bound, low, spare, deflection=None):
         ok = (np.min(low, initial=np.inf) > 0) and (np.min(spare, initial=np.inf) >= 0)
-        margin = f"least compression {np.min(low, initial=np.inf):.3g} N" if kind == "load_cell" else ""
+        notes = [f"least compression {np.min(low, initial=np.inf):.3g} N"] if kind == "load_cell" else []
+        if deflection is not None:
+            ok = ok and deflection <= limit
+            notes.append(f"deflection {deflection * 1e3:.3g} mm, limit {limit * 1e3:.3g} mm")
         verdict = "admissible" if ok else "NOT admissible"
-        console.print(f"design bound {bound * 1e3:8.4f} mm  {label} ({verdict}{', ' + margin if margin else ''})")
+        console.print(f"design bound {bound * 1e3:8.4f} mm  {label} ({', '.join([verdict, *notes])})")
 
-    row("chosen", result.bound, result.compression, result.spare_capacity)
-    row("input's own layout", own_bound, own_low, own_spare)
+    row("chosen", result.bound, result.compression, result.spare_capacity, result.deflection)
+    row("input's own layout", own_bound, own_low, own_spare, own_defl)
     if grids:
-        row(f"best regular grid: {grids[0]}", grids[1].bound, grids[1].compression, grids[1].spare_capacity)
+        g = grids[1]
+        row(f"best regular grid: {grids[0]}", g.bound, g.compression, g.spare_capacity, g.deflection)
     elif not keep_ids:
         console.print("no regular grid of this count on the candidates")
-    row("effective independence (Kammer)", efi.bound, efi.compression, efi.spare_capacity)
+    row("effective independence (Kammer)", efi.bound, efi.compression, efi.spare_capacity, efi.deflection)
     console.print(f"layout written to {out}" + (f", figure to {plot}" if plot else ""))
 
 

@@ -60,6 +60,7 @@ class Plate(_Frozen):
     density: float | None = Field(
         default=None, gt=0, description="[kg/m^3]; the plate's self-weight holds the load cells down (tared out)"
     )
+    max_deflection: float | None = Field(default=None, gt=0, description="[m]; the robot may bend the plate this far")
 
     @field_validator("size")
     @classmethod
@@ -284,7 +285,7 @@ class FloorConfig(_Frozen):
         # the influence fields cached under the earlier keys stay valid.
         both = {"stiffness": None, "component": None}
         desc = {
-            "plate": self.plate.model_dump(mode="json", exclude={"density"}),  # tared out: no field changes
+            "plate": self.plate.model_dump(mode="json", exclude={"density", "max_deflection"}),  # no field changes
             "supports": [s.model_dump(mode="json") for s in self.supports],
             "sensors": [both | s.model_dump(mode="json", exclude={"noise_std", "capacity"}) for s in self.sensors],
         }

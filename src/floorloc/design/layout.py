@@ -46,8 +46,10 @@ CHECK_HEADINGS = 12
 #: A violation [N] of compression or capacity counts this much [m per N] in the search's objective, so any
 #: violation outweighs any bound (bounds are ~1e-4 m).
 VIOLATION_WEIGHT = 1.0
-#: Swap passes at most (each tries every chosen cell against every free candidate).
+#: Swap passes at most (each tries every chosen cell against every free candidate), and the best moves
+#: per chosen cell kept for the lazy deflection check.
 MAX_SWAP_PASSES = 20
+SWAP_TRIES = 5
 #: 3 x 3 Gauss rule per element for the self-weight's consistent nodal loads (exact for the cubic shapes).
 _GAUSS = np.polynomial.legendre.leggauss(3)
 
@@ -144,6 +146,29 @@ def self_weight_load(model, density: float | None) -> np.ndarray:
     return f
 
 
+def node_deflections(model, robot, poses: np.ndarray, chunk: int = 256) -> tuple[np.ndarray, np.ndarray]:
+    """The robot's deflection w at every mesh node for each pose, by reciprocity (one solve per node).
+
+    model: a factorized ``PlateModel``; robot: a ``RobotModel``; poses (Q, 3).
+    -> (w (n_nodes, Q) [m], g_w (n_nodes, n_nodes): g_w[i, j] = w at node i under a unit load at node j [m/N]).
+    """
+    from floorloc.plate.influence import InfluenceField, element_coefficients
+
+    nn = model.mesh.n_nodes
+    out = np.empty((nn, len(poses)))
+    flex = np.empty((nn, nn))
+    for j0 in range(0, nn, chunk):
+        cols = np.arange(j0, min(nn, j0 + chunk))
+        rhs = np.zeros((model.mesh.n_dofs, cols.size))
+        rhs[3 * cols, np.arange(cols.size)] = 1.0
+        g = np.zeros_like(rhs)
+        g[model.free] = model.factor.solve(np.ascontiguousarray(rhs[model.free]))
+        flex[:, cols] = g[0::3]
+        fld = InfluenceField(model.mesh.xs, model.mesh.ys, element_coefficients(model.mesh, g), ("w",) * cols.size)
+        out[cols] = fld.pose_readings(poses, robot.wheels, robot.loads).T
+    return out, flex
+
+
 # ----------------------------------------------------------------------------- slots and the condensed model
 
 
@@ -215,6 +240,10 @@ class LayoutModel:
         self.self_weight = g.T @ self_weight_load(model, cfg.plate.density)  # (n_slots,) unit fields [m or Pa]
         self._field, self._robot = fld, robot
         self.evaluations = 0
+        self.deflection_limit = cfg.plate.max_deflection
+        if self.deflection_limit is not None:  # every node's deflection, to check the limit anywhere on the mesh
+            self.node_check, flex = node_deflections(model, robot, check)
+            self.node_flex = flex[nodes]  # (n_slots, n_nodes): w at node n under a unit load at slot m's node
 
     def _correction(self, cells: np.ndarray):
         """(M, S^-1) of a layout of load-cell slots ``cells``: the springs changed from the base and the
@@ -262,6 +291,21 @@ class LayoutModel:
         loads = self.fields(cells, cells, self.check_fields)
         own = self.fields(cells, cells, self.self_weight[:, None])[:, 0]
         return loads.min(axis=1) + own, self.capacity[cells] - (loads.max(axis=1) + own)
+
+    def max_deflection(self, cells) -> float | None:
+        """The largest |w| [m] the robot causes at any mesh node over the check poses (None without a limit)."""
+        if self.deflection_limit is None:
+            return None
+        m, s_inv = self._correction(cells)
+        w = self.node_check
+        if m.size:
+            w = w - self.node_flex[m].T @ (s_inv @ self.check_fields[m])
+        return float(np.abs(w).max())
+
+    def deflection_excess(self, cells) -> float:
+        """How far [m] the layout's largest deflection exceeds the limit (0 within it or without a limit)."""
+        d = self.max_deflection(cells)
+        return 0.0 if d is None else max(0.0, d - self.deflection_limit)
 
     def objective(self, measured, cells) -> tuple[float, float, float]:
         """(search objective, design bound [m], violation [N]): the bound plus VIOLATION_WEIGHT x the sum of
@@ -404,10 +448,12 @@ class Design:
     steps: list[str] = field(default_factory=list)
     evaluations: int = 0
     seconds: float = 0.0
+    deflection: float | None = None  # the largest |w| under the robot [m], where the config sets a limit
+    deflection_excess: float = 0.0  # [m] beyond the limit
 
     @property
     def admissible(self) -> bool:
-        return self.violation == 0.0
+        return self.violation == 0.0 and self.deflection_excess == 0.0
 
 
 def measured_slots(model: LayoutModel, chosen, kind: str) -> np.ndarray:
@@ -464,22 +510,29 @@ def swap_moves(model: LayoutModel, free: list[int], chosen: list[int], kind: str
     objective most, every pair scored at once (``objectives_adding``); until no swap helps."""
     chosen = list(chosen)
     obj, b, v = evaluate(model, chosen, kind)
+    excess = model.deflection_excess(layout_cells(model, chosen, kind))
     for sweep in range(MAX_SWAP_PASSES):
-        best = (obj, None, None)
+        moves = []
         outside = np.array([c for c in free if c not in chosen], dtype=int)
         for i in list(chosen):
             rest = [c for c in chosen if c != i]
             objs = model.objectives_adding(
                 measured_slots(model, rest, kind), layout_cells(model, rest, kind), outside, kind
             )
-            j = int(np.argmin(objs))
-            if objs[j] < best[0] * (1 - 1e-9):
-                best = (objs[j], i, int(outside[j]))
-        if best[1] is None:
+            for j in np.argsort(objs)[:SWAP_TRIES]:
+                if objs[j] < obj * (1 - 1e-9):
+                    moves.append((float(objs[j]), i, int(outside[j])))
+        # The deflection limit is checked lazily, on the best moves only (it needs every node's field): a move
+        # may not take the layout beyond it, nor further beyond it.
+        for _, i, c in sorted(moves):
+            new = [c if x == i else x for x in chosen]
+            e = model.deflection_excess(layout_cells(model, new, kind))
+            if e <= excess:
+                break
+        else:
             steps.append(f"swap pass {sweep + 1}: no swap improves")
             break
-        _, i, c = best
-        chosen = [c if x == i else x for x in chosen]
+        chosen, excess = new, e
         obj, b, v = evaluate(model, chosen, kind)
         steps.append(f"swap {_xy(model, i)} -> {_xy(model, c)}: bound {b * 1e3:.4f} mm, violation {v:.3g} N")
     return chosen
@@ -498,7 +551,7 @@ def search(problem: Problem) -> Design:
         steps = [f"from the best regular grid ({grid[0]}): bound {grid[1].bound * 1e3:.4f} mm"]
         chosen = swap_moves(model, problem.free, grid[1].chosen, kind, steps)
         runs.append(finish(model, chosen, kind, steps))
-    best = min(runs, key=lambda d: (d.violation > 0, d.violation, d.bound))
+    best = min(runs, key=lambda d: (not d.admissible, d.violation, d.deflection_excess, d.bound))
     best.steps = [line for d in runs for line in d.steps]
     best.evaluations, best.seconds = model.evaluations, time.perf_counter() - t0
     return best
@@ -507,8 +560,11 @@ def search(problem: Problem) -> Design:
 def finish(model: LayoutModel, chosen, kind: str, steps=(), seconds: float = 0.0) -> Design:
     """The Design of the layout ``chosen``, with its bound and margins."""
     _, b, v = evaluate(model, chosen, kind)
-    low, spare = model.margins(layout_cells(model, chosen, kind))
-    return Design(list(chosen), b, v, low, spare, list(steps), model.evaluations, seconds)
+    cells = layout_cells(model, chosen, kind)
+    low, spare = model.margins(cells)
+    d = Design(list(chosen), b, v, low, spare, list(steps), model.evaluations, seconds)
+    d.deflection, d.deflection_excess = model.max_deflection(cells), model.deflection_excess(cells)
+    return d
 
 
 def effective_independence(model: LayoutModel, free: list[int], n: int, kind: str) -> list[int]:
@@ -673,14 +729,19 @@ def regular_grids(problem: Problem, n: int) -> list[tuple[str, list[int]]]:
 
 def best_of(problem: Problem, layouts) -> tuple[str, Design] | None:
     """The best (admissible first, then lowest bound) of (label, slot indices) layouts, as a Design."""
-    best = None
+    scored = []
     for label, idx in layouts:
         o, b, v = evaluate(problem.model, idx, problem.kind)
-        if best is None or (v > 0, o) < (best[0] > 0, best[1]):
-            best = (v, o, label, idx)
-    if best is None:
-        return None
-    return best[2], finish(problem.model, best[3], problem.kind)
+        scored.append(((v > 0, o), label, idx))
+    first = None
+    for _, label, idx in sorted(scored, key=lambda t: t[0]):
+        d = finish(problem.model, idx, problem.kind)
+        first = first or (label, d)
+        if d.admissible:
+            return label, d
+        if problem.model.deflection_limit is None:
+            break
+    return first
 
 
 def direct_figures(cfg, poses: np.ndarray, check: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
@@ -698,6 +759,15 @@ def direct_figures(cfg, poses: np.ndarray, check: np.ndarray) -> tuple[float, np
     own = model.readings(model.solve(self_weight_load(model, cfg.plate.density)))[cells]
     cap = np.array([np.inf if cfg.sensors[i].capacity is None else cfg.sensors[i].capacity for i in cells])
     return bound, loads.min(axis=0) + own, cap - (loads.max(axis=0) + own)
+
+
+def direct_deflection(cfg, check: np.ndarray) -> float:
+    """The largest |w| [m] the robot causes at any node of cfg's own mesh over the check poses (direct)."""
+    from floorloc.floor import Floor
+
+    floor = Floor(cfg)
+    w, _ = node_deflections(floor.model, floor.robot, check)
+    return float(np.abs(w).max())
 
 
 def layout_config(raw: dict, problem: Problem, chosen) -> dict:
