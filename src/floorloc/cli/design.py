@@ -224,13 +224,16 @@ def sweep_command(spec, out, workers, scheduler):
         raise click.UsageError("give --workers or --scheduler, not both")
     check_output_dir(out, "--out", files=(sweep.RESULTS, sweep.TABLE))
     tasks = sweep.load_spec(spec)
-    sweep.finished_rows(out)  # a foreign results.csv is refused before any work
+    done = sweep.finished_rows(out)  # a foreign results.csv is refused before any work
+    pending = sum(t.key not in done for t in tasks)
     client = sweep.connect(scheduler) if scheduler else None
     where = f"Dask scheduler {scheduler}" if client else f"{workers or os.cpu_count() or 1} local workers"
+    start = len(tasks) - pending
+
     try:
-        with LazyProgress(len(tasks), f"sweep on {where}") as advance:
+        with LazyProgress(pending, f"sweep on {where}") as advance:
             rows, ran = sweep.run_sweep(
-                tasks, out, workers or os.cpu_count() or 1, client, progress=lambda d, n: d and advance(d)
+                tasks, out, workers or os.cpu_count() or 1, client, progress=lambda d, n: d > start and advance(d)
             )
     finally:
         if client is not None:
