@@ -150,7 +150,8 @@ def node_deflections(model, robot, poses: np.ndarray, chunk: int = 256) -> tuple
     """The robot's deflection w at every mesh node for each pose, by reciprocity (one solve per node).
 
     model: a factorized ``PlateModel``; robot: a ``RobotModel``; poses (Q, 3).
-    -> (w (n_nodes, Q) [m], g_w (n_nodes, n_nodes): g_w[i, j] = w at node i under a unit load at node j [m/N]).
+    -> (w (n_nodes, Q) [m], g_w (n_nodes, n_nodes): g_w[i, j] = w at node i under a unit load at node j [m/N]);
+    g_w is dense, n_nodes^2 floats (830 MB at 100 x 100 elements; 3 MB on the paper's 24 x 24).
     """
     from floorloc.plate.influence import InfluenceField, element_coefficients
 
