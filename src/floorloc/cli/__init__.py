@@ -82,6 +82,6 @@ def main(argv: list[str] | None = None) -> None:
 
 
 # The command modules register their commands on ``cli`` (they import it from here, so they come last).
-from floorloc.cli import bench, evaluate, fakeboard, floor, runs  # noqa: E402, F401
+from floorloc.cli import bench, evaluate, fakeboard, floor, runs, view  # noqa: E402, F401
 
 __all__ = ["cli", "main"]
