@@ -141,12 +141,13 @@ def replay(
         period = float(np.median(np.diff(t))) if len(t) > 1 else 0.05
         truth = truth_at(t_gt, gt, t, 0.5 * period)
     fl = Floor(cfg)
-    _ = fl.field  # build or load the influence field before the page opens
     opts = filter_options(particles=particles, latency=latency)
     player = Replay(fl, t, readings, u, method=method, options=opts, seed=seed, speed=speed, truth=truth)
+    # The port first (a port in use is said before the influence field is built), then the floor.
     server, publisher = start_view(fl, host, view_port, player.command, duration=player.duration, t0=float(t[0]))
     player.sinks.append(publisher)
     try:
+        _ = fl.field  # build or load the influence field before the first frame
         player.run(hold_at_end=True)
     except KeyboardInterrupt:
         pass
