@@ -144,3 +144,57 @@ def test_a_replay_gives_the_offline_poses_and_a_seek_the_same_ones(floor, run):
     assert np.allclose(poses[:21], offline.poses[:21], atol=1e-12)
     assert np.allclose(poses[21:], offline.poses[10:], atol=1e-12)  # the pipeline again from the start
     assert np.array_equal(steps[5][3], run.truth[5])
+
+
+def test_live_view_gets_every_estimate_from_the_fake_board(tmp_path):
+    import subprocess
+    import sys
+
+    cli = [sys.executable, "-c", "from floorloc.cli import main; main()"]
+    board = subprocess.Popen(
+        [*cli, "fake-board", SIM, "--duration", "60", "--speed", "2", "--seed", "3"]
+        + ["--calibration-out", tmp_path / "cal.toml", "--no-stdin-events"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        port = board.stdout.readline().strip()
+        assert port, board.stderr.read()
+        live = subprocess.Popen(
+            [*cli, "live", SIM, "--port", port, "--calibration", tmp_path / "cal.toml", "--particles", "800"]
+            + ["--max-frames", "50", "--view", "--view-port", "0"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        line = live.stderr.readline()
+        assert line.startswith("view: http://127.0.0.1:"), line + live.stderr.read()
+        url = line.split()[1].replace("http", "ws") + "ws"
+
+        async def tab():
+            got = []
+            async with connect(url) as ws:
+                try:
+                    while True:
+                        m = await asyncio.wait_for(ws.recv(), 20)
+                        if isinstance(m, bytes):
+                            got.append(decode_frame(m)[0])
+                except Exception:  # the server closes when live ends
+                    pass
+            return got
+
+        frames = asyncio.run(tab())
+        out, err = live.communicate(timeout=30)
+        assert live.returncode == 0, err
+    finally:
+        board.terminate()
+        board.wait(timeout=10)
+    poses = [json.loads(ln) for ln in out.splitlines()]
+    assert len(poses) == 50
+    # The tab connected before the first pose (the first second is warm-up) and missed none after.
+    assert [h["k"] for h in frames] == list(range(50))
+    assert [h["t"] for h in frames] == [p["t"] for p in poses]
+    assert [h["pose"][:2] for h in frames] == [[p["x"], p["y"]] for p in poses]
+    assert frames[0]["reset"] and not any(h["reset"] for h in frames[1:])
+    assert frames[-1]["status"]["mode"] == "live" and frames[-1]["n"] == 800 and frames[-1]["mass"] > 5

@@ -47,7 +47,7 @@ def start_replay(run_dir, port="0"):
         stderr=subprocess.PIPE,
         text=True,
     )
-    line = proc.stdout.readline().strip()
+    line = proc.stderr.readline().strip()
     if not line.startswith("view: http://127.0.0.1:"):
         proc.kill()
         pytest.fail(f"replay printed {line!r}: {proc.stderr.read()}")

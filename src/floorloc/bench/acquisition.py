@@ -346,6 +346,7 @@ def live(
     max_frames: int | None = None,
     status_every: float = 0.5,
     first_timeout: float = FIRST_FRAME_TIMEOUT,
+    observer: Callable[[dict], None] | None = None,
 ) -> dict:
     """Localize at the board's frame rate, newest frame first: a slow filter skips frames (counted).
 
@@ -361,6 +362,9 @@ def live(
     tum_path: each pose is also appended to this TUM file as it comes.  status(dict) about every
     ``status_every`` s: rate [Hz], latency [s], dropped, skipped, corrupted, off_floor (poses so far), the last
     pose.  No controls: the robot tells nothing, so the no-controls motion model runs.
+    observer(dict) after each emit (the view, an MCAP file): pose (emit's dict), estimate (the ``Estimate``),
+    mean (3,) or (5,) as emitted, particles (N, D) or None, readings (S,) [N], counts (the frame's raw counts),
+    reset (the filter started again: the first pose, or after a board restart), reader (the reader's counts).
     Returns a summary: poses, off_floor, interrupted, warm_up (frames of the first second) and the reader's counts.
     """
     from floorloc.localization import FIRST_STRETCH, FloorWatch, Options, check_load, make_estimator, motion_model
@@ -375,6 +379,7 @@ def live(
     clock = BoardClock()
     watch = FloorWatch(floor)
     steps, n_channels = 0, None
+    seen: dict = {"reset": True}  # what the observer gets besides the pose: the last frame's readings
 
     def localize_frame(frame):
         """-> (t [s], estimate, mean (3,) or (5,) moved on by the latency) of one frame."""
@@ -385,6 +390,8 @@ def live(
         t, dt = clock.update(frame)
         if dt is None and steps:  # the board restarted or came back: the old cloud means nothing now
             est = make_estimator(method, floor, options, with_controls=False, rng=rng)
+            seen["reset"] = True
+        seen["readings"] = z
         e = est.step(None, z, FRAME_PERIOD if dt is None else dt)
         steps += 1
         mean = e.mean if motion is None else motion.mean(e.mean[None], None, latency_comp)[0]
@@ -440,6 +447,20 @@ def live(
                 "on_floor": flag,
             }
             emit(pose_msg)
+            if observer:
+                observer(
+                    {
+                        "pose": pose_msg,
+                        "estimate": e,
+                        "mean": mean,
+                        "particles": getattr(est, "particles", None),
+                        "readings": seen["readings"],
+                        "counts": np.asarray(frame.counts),
+                        "reset": seen["reset"],
+                        "reader": _stats(reader),
+                    }
+                )
+                seen["reset"] = False
             if tum:
                 tum.write(tum_line(t, mean[:3]))
             n += 1

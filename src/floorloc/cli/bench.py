@@ -11,6 +11,7 @@ from floorloc.bench.acquisition import LIVE_METHODS
 from floorloc.bench.camera.references import TAG36H11_COUNT
 from floorloc.cli import cli, options
 from floorloc.cli.options import FILE, FOLDER, POSITIVE, FiniteRange, filter_options
+from floorloc.cli.view import check_host, start_view, view_options
 from floorloc.config import load_config
 from floorloc.floor import Floor
 from floorloc.io.files import check_output_dir, check_output_file
@@ -187,7 +188,8 @@ def record(config, port, config_option, calibration_path, out, max_frames):
 @options.latency("How long the readings lag [s]; overrides [filter].")
 @click.option("--out", type=FILE, help="Also append the poses to this TUM file.")
 @options.max_frames("poses")
-def live(config, port, config_option, calibration_path, method, particles, seed, latency, out, max_frames):
+@view_options()
+def live(config, port, config_option, calibration_path, method, particles, seed, latency, out, max_frames, **view):
     """Localize the robot on the floor in CONFIG live: one JSON pose per frame on stdout, a status line on stderr.
 
     The first second is localized but not printed: it is checked first (readings that cannot carry the robot,
@@ -202,7 +204,13 @@ def live(config, port, config_option, calibration_path, method, particles, seed,
     check_output_file(out, "--out", inputs=(config, calibration_path))
     cal = _calibration(calibration_path, cfg)
     fl = Floor(cfg)
-    _ = fl.field  # build or load the influence field before the first frame arrives
+    observer, server = None, None
+    if view["view"]:  # the port before the field: a port in use is said at once
+        from floorloc.view.live import LiveObserver
+
+        check_host(view["host"], view["allow_remote"])
+        server, publisher = start_view(fl, view["host"], view["view_port"])
+        observer = LiveObserver([publisher])
     err = Console(stderr=True)
 
     def emit(pose):
@@ -220,20 +228,26 @@ def live(config, port, config_option, calibration_path, method, particles, seed,
         )
 
     opts = filter_options(particles=particles, latency=latency)
-    with _reader(port) as reader:
-        summary = run_live(
-            reader,
-            fl,
-            cal,
-            emit,
-            method=method,
-            options=opts,
-            seed=seed,
-            tum_path=out,
-            status=status,
-            max_frames=max_frames,
-        )
-        stats = reader.stats
+    try:
+        _ = fl.field  # build or load the influence field before the first frame arrives
+        with _reader(port) as reader:
+            summary = run_live(
+                reader,
+                fl,
+                cal,
+                emit,
+                method=method,
+                options=opts,
+                seed=seed,
+                tum_path=out,
+                status=status,
+                max_frames=max_frames,
+                observer=observer,
+            )
+            stats = reader.stats
+    finally:
+        if server is not None:
+            server.stop()
     click.echo(
         ("\n" if err.is_terminal else "") + f"live: {summary['poses']} poses; the reader saw " + stats.summary(),
         err=True,

@@ -67,14 +67,15 @@ def check_host(host: str, allow_remote: bool) -> None:
 
 
 def start_view(floor: Floor, host: str, port: int, on_command=None, duration=None, t0: float = 0.0):
-    """Bind the view's server, send it the floor; -> (server, publisher).  Prints the URL on stdout."""
+    """Bind the view's server, send it the floor; -> (server, publisher).  Prints the URL on stderr (live's stdout
+    is its poses)."""
     from floorloc.view.encode import scene
     from floorloc.view.server import Publisher, ViewServer
 
     server = ViewServer(host, port, on_command=on_command)
     url = server.start()
     server.set_scene(scene(floor, duration=duration, t0=t0))
-    click.echo(f"view: {url}", nl=True)
+    click.echo(f"view: {url}", err=True)
     return server, Publisher(server, floor)
 
 

@@ -170,6 +170,11 @@ class ViewServer:
         bound.set()
         async with server:
             await self._stop.wait()
+            for _ in range(100):  # up to 1 s for the tabs to get what was published before the stop
+                if all(q.empty() for q in self._queues):
+                    break
+                await asyncio.sleep(0.01)
+            await asyncio.sleep(0.02)  # the last send under way
             server.close()
         self._loop = None
 
