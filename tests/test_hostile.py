@@ -200,6 +200,24 @@ OUTPUT_CASES = {
         lambda t, r: ["localize", SIM, r / "frames.csv", "--out", "/proc/est.tum"],
         "folder /proc is not writable",
     ),
+    # --mcap FILE (localize, replay, live): checked before anything is read or bound
+    "localize --mcap read-only": (
+        lambda t, r: ["localize", SIM, r / "frames.csv", "--out", t / "e.tum", "--mcap", _readonly(t) / "r.mcap"],
+        "is not writable",
+    ),
+    "localize --mcap in /proc": (
+        lambda t, r: ["localize", SIM, r / "frames.csv", "--out", t / "e.tum", "--mcap", "/proc/r.mcap"],
+        "folder /proc is not writable",
+    ),
+    "replay --mcap read-only": (lambda t, r: ["replay", SIM, r, "--mcap", _readonly(t) / "r.mcap"], "is not writable"),
+    "replay --mcap in /proc": (
+        lambda t, r: ["replay", SIM, r, "--mcap", "/proc/r.mcap"],
+        "folder /proc is not writable",
+    ),
+    "live --mcap in /proc": (
+        lambda t, r: [*_calibrated("live", t, t / "x.tum"), "--mcap", "/proc/r.mcap"],
+        "folder /proc is not writable",
+    ),
     # simulate --out DIR, floor --plot FILE
     "simulate --out under a file": (lambda t, r: ["simulate", SIM, "--out", t / "file" / "s"], "file is not a folder"),
     "simulate groundtruth.tum a directory": (
@@ -495,6 +513,17 @@ INPUT_CASES = {
         1,
         "tag_height 2 m must be below the camera (1 m above the floor)",
     ),
+    "replay: a non-loopback --host without --allow-remote": (
+        lambda t, r: ["replay", SIM, r, "--view", "--host", "0.0.0.0"],
+        2,
+        "--host 0.0.0.0: not a loopback address; add --allow-remote",
+    ),
+    "live: a non-loopback --host without --allow-remote": (
+        lambda t, r: [*_calibrated("live", t, t / "x.tum"), "--view", "--host", "192.168.1.4"],
+        2,
+        "--host 192.168.1.4: not a loopback address; add --allow-remote",
+    ),
+    "replay: nowhere to show it": (lambda t, r: ["replay", SIM, r], 2, "replay: give --view, --foxglove or --mcap"),
     "fake-board: an event too large": (
         lambda t, r: ["fake-board", SIM, "--robot", "none", "--events", "1 garbage 1000000000000"],
         1,
@@ -546,6 +575,21 @@ def test_bad_input_is_one_line(case, tmp_path, recording):
     res = invoke(*args)
     assert_one_line(res, code, message)
     assert listing(tmp_path) == before
+
+
+@pytest.mark.parametrize("option", ["--port", "--foxglove-port"])
+def test_a_port_in_use_is_one_line_before_the_floor_is_built(option, tmp_path, recording):
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        view = ["--view"] if option == "--port" else ["--foxglove"]
+        before = listing(tmp_path)
+        res = invoke("replay", SIM, recording, *view, option, port, "--mcap", tmp_path / "r.mcap")
+    assert_one_line(res, 1, f"cannot serve on 127.0.0.1:{port}")
+    assert listing(tmp_path) == before and not (tmp_path / "cache").exists()
 
 
 @pytest.mark.parametrize(

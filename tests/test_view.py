@@ -147,8 +147,11 @@ def test_a_replay_gives_the_offline_poses_and_a_seek_the_same_ones(floor, run):
 
 
 def test_live_view_gets_every_estimate_from_the_fake_board(tmp_path):
+    import importlib.util
     import subprocess
     import sys
+
+    with_mcap = all(importlib.util.find_spec(m) for m in ("foxglove", "mcap"))  # then also --mcap (the [test] extra)
 
     cli = [sys.executable, "-c", "from floorloc.cli import main; main()"]
     board = subprocess.Popen(
@@ -163,7 +166,8 @@ def test_live_view_gets_every_estimate_from_the_fake_board(tmp_path):
         assert port, board.stderr.read()
         live = subprocess.Popen(
             [*cli, "live", SIM, "--port", port, "--calibration", tmp_path / "cal.toml", "--particles", "800"]
-            + ["--max-frames", "50", "--view", "--view-port", "0"],
+            + ["--max-frames", "50", "--view", "--view-port", "0"]
+            + (["--mcap", tmp_path / "live.mcap"] if with_mcap else []),
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
@@ -198,3 +202,12 @@ def test_live_view_gets_every_estimate_from_the_fake_board(tmp_path):
     assert [h["pose"][:2] for h in frames] == [[p["x"], p["y"]] for p in poses]
     assert frames[0]["reset"] and not any(h["reset"] for h in frames[1:])
     assert frames[-1]["status"]["mode"] == "live" and frames[-1]["n"] == 800 and frames[-1]["mass"] > 5
+    if with_mcap:  # the same estimates in the file, with the board's raw counts
+        from mcap.reader import make_reader
+
+        with open(tmp_path / "live.mcap", "rb") as fh:
+            counts = {ch.topic: 0 for ch in make_reader(fh).get_summary().channels.values()}
+            fh.seek(0)
+            for _, ch, _ in make_reader(fh).iter_messages():
+                counts[ch.topic] += 1
+        assert counts["/floorloc/estimate"] == counts["/floorloc/raw"] == counts["/floorloc/status"] == 50

@@ -11,7 +11,7 @@ from floorloc.bench.acquisition import LIVE_METHODS
 from floorloc.bench.camera.references import TAG36H11_COUNT
 from floorloc.cli import cli, options
 from floorloc.cli.options import FILE, FOLDER, POSITIVE, FiniteRange, filter_options
-from floorloc.cli.view import check_host, start_view, view_options
+from floorloc.cli.view import foxglove_options, live_outputs, mcap_option, view_options
 from floorloc.config import load_config
 from floorloc.floor import Floor
 from floorloc.io.files import check_output_dir, check_output_file
@@ -189,6 +189,8 @@ def record(config, port, config_option, calibration_path, out, max_frames):
 @click.option("--out", type=FILE, help="Also append the poses to this TUM file.")
 @options.max_frames("poses")
 @view_options()
+@mcap_option()
+@foxglove_options
 def live(config, port, config_option, calibration_path, method, particles, seed, latency, out, max_frames, **view):
     """Localize the robot on the floor in CONFIG live: one JSON pose per frame on stdout, a status line on stderr.
 
@@ -202,15 +204,9 @@ def live(config, port, config_option, calibration_path, method, particles, seed,
     config = _bench_config(config, config_option, "live")
     cfg = load_config(config)
     check_output_file(out, "--out", inputs=(config, calibration_path))
+    check_output_file(view["mcap"], "--mcap", inputs=(config, calibration_path, out))
     cal = _calibration(calibration_path, cfg)
     fl = Floor(cfg)
-    observer, server = None, None
-    if view["view"]:  # the port before the field: a port in use is said at once
-        from floorloc.view.live import LiveObserver
-
-        check_host(view["host"], view["allow_remote"])
-        server, publisher = start_view(fl, view["host"], view["view_port"])
-        observer = LiveObserver([publisher])
     err = Console(stderr=True)
 
     def emit(pose):
@@ -228,7 +224,7 @@ def live(config, port, config_option, calibration_path, method, particles, seed,
         )
 
     opts = filter_options(particles=particles, latency=latency)
-    try:
+    with live_outputs(fl, view) as observer:  # --view, --mcap, --foxglove: bound before the field is built
         _ = fl.field  # build or load the influence field before the first frame arrives
         with _reader(port) as reader:
             summary = run_live(
@@ -245,9 +241,6 @@ def live(config, port, config_option, calibration_path, method, particles, seed,
                 observer=observer,
             )
             stats = reader.stats
-    finally:
-        if server is not None:
-            server.stop()
     click.echo(
         ("\n" if err.is_terminal else "") + f"live: {summary['poses']} poses; the reader saw " + stats.summary(),
         err=True,

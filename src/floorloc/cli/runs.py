@@ -24,6 +24,7 @@ from floorloc.cli.options import (
     parse_trajectory,
     progress_bar,
 )
+from floorloc.cli.view import localize_to_mcap, mcap_option
 from floorloc.config import load_config
 from floorloc.errors import FloorlocError
 from floorloc.filters.resampling import SCHEMES
@@ -203,7 +204,8 @@ def _mm(value) -> str:
     "How long the readings lag their timestamps [s] (an HX711 at f SPS: about 1/f); overrides [filter] latency."
 )
 @click.option("--out", required=True, type=FILE, help="Estimated trajectory (TUM).")
-def localize(config, frames, controls, method, seed, out, **filter_given):
+@mcap_option()
+def localize(config, frames, controls, method, seed, out, mcap, **filter_given):
     """Localize the robot over a recording FRAMES (frames.csv) of the floor in CONFIG; write its poses as TUM."""
     from floorloc.bench.acquisition import recording_columns
     from floorloc.io.recordings import read_controls, read_frames, write_tum
@@ -211,6 +213,7 @@ def localize(config, frames, controls, method, seed, out, **filter_given):
     from floorloc.localization import localize as run_localize
 
     check_output_file(out, "--out", inputs=(config, frames, controls))
+    check_output_file(mcap, "--mcap", inputs=(config, frames, controls, out))
     cfg = load_config(config)
     rec = read_frames(frames, sensor_ids=cfg.sensor_ids, extra_columns=recording_columns(cfg.sensor_ids))
     if len(rec.t) == 0:
@@ -223,7 +226,10 @@ def localize(config, frames, controls, method, seed, out, **filter_given):
     fl = Floor(cfg)
     t0 = time.perf_counter()
     with LazyProgress(len(rec.t), method) as advance:
-        traj = run_localize(fl, rec.t, rec.readings, u, method=method, seed=seed, options=opts, progress=advance)
+        if mcap:  # the same poses, every frame's particles into the file as they come
+            traj = localize_to_mcap(fl, rec.t, rec.readings, u, mcap, method, seed, opts, advance)
+        else:
+            traj = run_localize(fl, rec.t, rec.readings, u, method=method, seed=seed, options=opts, progress=advance)
     elapsed = time.perf_counter() - t0
     write_tum(
         out, traj.t, traj.poses, header_comment=f"floorloc {__version__} localize --method {method} --seed {seed}"

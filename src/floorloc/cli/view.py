@@ -3,26 +3,38 @@ view's options, shared with ``live --view``.  The view's modules are imported on
 
 from __future__ import annotations
 
+import contextlib
+import functools
 from pathlib import Path
 
 import click
 import numpy as np
 
 from floorloc.cli import cli, options
-from floorloc.cli.options import POSITIVE, filter_options
+from floorloc.cli.options import FILE, POSITIVE, filter_options
 from floorloc.config import load_config
 from floorloc.errors import FloorlocError
 from floorloc.floor import Floor
 from floorloc.localization import METHODS
 
-#: The view's port when none is given.
-DEFAULT_VIEW_PORT = 8765
+#: The view's port when none is given (Foxglove's WebSocket keeps its own default, 8765).
+DEFAULT_VIEW_PORT = 8780
+DEFAULT_FOXGLOVE_PORT = 8765
 
 
 def view_options(port_names=("--view-port",)):
-    """--view, the port, --host and --allow-remote, as one decorator."""
+    """--view, the port, --host and --allow-remote, as one decorator (above --foxglove's); --host is checked
+    before the command does anything."""
 
     def decorate(f):
+        command = f
+
+        @functools.wraps(command)
+        def f(*args, **kwargs):
+            if kwargs.get("view") or kwargs.get("foxglove"):
+                check_host(kwargs["host"], kwargs["allow_remote"])
+            return command(*args, **kwargs)
+
         for option in reversed(
             (
                 click.option("--view", is_flag=True, help="Serve the live view of the floor in a browser."),
@@ -53,6 +65,82 @@ def view_options(port_names=("--view-port",)):
     return decorate
 
 
+def mcap_option():
+    """--mcap FILE: the run as an MCAP file (``view.foxglove``)."""
+    return click.option("--mcap", type=FILE, help="Also write the run as an MCAP file (Foxglove's schemas).")
+
+
+def foxglove_options(f):
+    """--foxglove and --foxglove-port: the run over Foxglove's WebSocket protocol."""
+    f = click.option(
+        "--foxglove-port",
+        type=click.IntRange(0, 65535),
+        default=DEFAULT_FOXGLOVE_PORT,
+        show_default=True,
+        help="The Foxglove WebSocket's port (0: any free one).",
+    )(f)
+    return click.option(
+        "--foxglove", is_flag=True, help="Serve the run to the Foxglove app over its WebSocket protocol (on --host)."
+    )(f)
+
+
+def start_foxglove(floor: Floor, mcap, foxglove: bool, host: str, port: int):
+    """The Foxglove sink for --mcap and/or --foxglove, or None; prints the WebSocket's address on stderr."""
+    if mcap is None and not foxglove:
+        return None
+    from floorloc.view.foxglove import FoxgloveSink
+
+    sink = FoxgloveSink(floor, mcap=mcap, foxglove=(host, port) if foxglove else None)
+    if foxglove:
+        click.echo(f"foxglove: ws://{host}:{sink.port}", err=True)
+    return sink
+
+
+def localize_to_mcap(floor: Floor, t, readings, controls, mcap, method, seed, opts, progress):
+    """localize's trajectory with the run written to the MCAP file (nothing left there if it fails)."""
+    from floorloc.view.replay import localize_through
+
+    sink = start_foxglove(floor, mcap, False, "127.0.0.1", 0)
+    try:
+        traj = localize_through(floor, t, readings, controls, [sink], method, seed, opts, progress)
+    except BaseException:
+        sink.abort()
+        raise
+    sink.close()
+    return traj
+
+
+@contextlib.contextmanager
+def live_outputs(floor: Floor, given: dict):
+    """live's --view, --mcap and --foxglove (``given``: their options by name): their ports bound and file opened
+    -> an ``acquisition.live`` observer (None when none is asked for).  On leaving, the server stops and the MCAP
+    file is finished; a failure removes it."""
+    if not (given["view"] or given["foxglove"] or given["mcap"]):
+        yield None
+        return
+    from floorloc.view.live import LiveObserver
+
+    observer, server, sink = LiveObserver(), None, None
+    try:
+        if given["view"]:
+            server, publisher = start_view(floor, given["host"], given["view_port"])
+            observer.sinks.append(publisher)
+        sink = start_foxglove(floor, given["mcap"], given["foxglove"], given["host"], given["foxglove_port"])
+        if sink is not None:
+            observer.sinks.append(sink)
+        yield observer
+    except BaseException:
+        if sink is not None:
+            sink.abort()
+            sink = None
+        raise
+    finally:
+        if server is not None:
+            server.stop()
+        if sink is not None:
+            sink.close()
+
+
 def check_host(host: str, allow_remote: bool) -> None:
     """A usage error for a non-loopback --host without --allow-remote; a warning with it."""
     from floorloc.view.server import is_loopback
@@ -79,10 +167,14 @@ def start_view(floor: Floor, host: str, port: int, on_command=None, duration=Non
     return server, Publisher(server, floor)
 
 
+#: What replay reads in RUN_DIR (an --mcap FILE may be none of them).
+RUN_INPUTS = ("frames.csv", "controls.csv", "groundtruth.tum")
+
+
 @cli.command()
 @click.argument("config")
 @click.argument("run_dir", type=click.Path(file_okay=False, path_type=Path))
-@click.option("--speed", type=POSITIVE, default=1.0, show_default=True, help="Times real time (with --view).")
+@click.option("--speed", type=POSITIVE, default=1.0, show_default=True, help="Times real time (--view, --foxglove).")
 @view_options(("--port", "--view-port"))
 @options.method(METHODS, "Estimator.")
 @options.particles()
@@ -90,6 +182,8 @@ def start_view(floor: Floor, host: str, port: int, on_command=None, duration=Non
 @options.latency("How long the readings lag their timestamps [s]; overrides [filter].")
 @click.option("--no-controls", is_flag=True, help="Ignore RUN_DIR/controls.csv (the no-controls motion model).")
 @click.option("--max-frames", type=click.IntRange(min=1), help="Play only the first this many frames.")
+@mcap_option()
+@foxglove_options
 def replay(
     config,
     run_dir,
@@ -104,11 +198,16 @@ def replay(
     latency,
     no_controls,
     max_frames,
+    mcap,
+    foxglove,
+    foxglove_port,
 ):
     """Play the recording in RUN_DIR (frames.csv; controls.csv and groundtruth.tum when there) of the floor in
     CONFIG through the localization pipeline.  With --view, in real time (or --speed) in a browser page, with
-    pause and seek, until Ctrl-C."""
+    pause and seek, until Ctrl-C; with --foxglove, in real time to the Foxglove app; with only --mcap, as fast as
+    it goes into the file."""
     from floorloc.bench.acquisition import recording_columns
+    from floorloc.io.files import check_output_file
     from floorloc.io.recordings import (
         CONTROLS_FILE,
         FRAMES_FILE,
@@ -120,10 +219,10 @@ def replay(
     from floorloc.localization import controls_for_frames
     from floorloc.view.replay import Replay, truth_at
 
-    if not view:
-        raise click.UsageError("replay: give --view (where to show the run)")
-    check_host(host, allow_remote)
+    if not (view or mcap or foxglove):
+        raise click.UsageError("replay: give --view, --foxglove or --mcap FILE (where the run goes)")
     cfg = load_config(config)
+    check_output_file(mcap, "--mcap", inputs=(config, *(run_dir / n for n in RUN_INPUTS)))
     frames_path = run_dir / FRAMES_FILE
     if not frames_path.is_file():
         raise FloorlocError(f"{run_dir}: no {FRAMES_FILE} (a run's folder holds one)")
@@ -143,18 +242,36 @@ def replay(
         truth = truth_at(t_gt, gt, t, 0.5 * period)
     fl = Floor(cfg)
     opts = filter_options(particles=particles, latency=latency)
+    paced = view or foxglove
+    speed = speed if paced else None
     player = Replay(fl, t, readings, u, method=method, options=opts, seed=seed, speed=speed, truth=truth)
-    # The port first (a port in use is said before the influence field is built), then the floor.
-    server, publisher = start_view(fl, host, view_port, player.command, duration=player.duration, t0=float(t[0]))
-    player.sinks.append(publisher)
+    # The ports first (a port in use is said before the influence field is built), then the floor.
+    server = publisher = sink = None
+    ok = False
     try:
+        if view:
+            server, publisher = start_view(fl, host, view_port, player.command, player.duration, float(t[0]))
+            player.sinks.append(publisher)
+        sink = start_foxglove(fl, mcap, foxglove, host, foxglove_port)
+        if sink is not None:
+            player.sinks.append(sink)
         _ = fl.field  # build or load the influence field before the first frame
-        player.run(hold_at_end=True)
+        player.run(hold_at_end=view)
+        ok = True
     except KeyboardInterrupt:
-        pass
+        ok = True
     finally:
         player.stop()
-        server.stop()
+        if server is not None:
+            server.stop()
+        if sink is not None and ok:
+            sink.close()
+        elif sink is not None:
+            sink.abort()
+    if mcap:
+        click.echo(f"replay: {player.published} frames written to {mcap}", err=True)
+    if publisher is None:
+        return
     per_frame = 1e3 * publisher.seconds / max(publisher.frames, 1)
     click.echo(
         f"replay: {player.published} frames shown ({per_frame:.2f} ms/frame to serialize), "

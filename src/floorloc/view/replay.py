@@ -230,3 +230,33 @@ class Replay:
         except queue.Empty:
             pass
         return [c for c in out if c.get("cmd") in ("pause", "play", "seek")]
+
+
+def localize_through(
+    floor: Floor,
+    t: np.ndarray,
+    readings: np.ndarray,
+    controls: np.ndarray | None,
+    sinks: Sequence[Sink],
+    method: str = "pf",
+    seed: int = 0,
+    options: Options | None = None,
+    progress: Callable[[int], None] | None = None,
+):
+    """``localization.localize`` (the same poses, the same checks) with every step handed to sinks as it comes
+    (an MCAP file of a whole run, particles included, without keeping them) -> ``localization.Trajectory``."""
+    from floorloc.localization import Trajectory
+
+    n = len(t)
+    poses, cov = np.empty((n, 3)), np.empty((n, 3, 3))
+    relocalized, flags = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+
+    def keep(step: Step, status: Status) -> None:
+        k = step.k
+        poses[k], cov[k], relocalized[k], flags[k] = step.pose, step.cov, step.relocalized, step.on_floor
+        if progress:
+            progress(step.k)
+
+    player = Replay(floor, t, readings, controls, method, options, seed, speed=None, sinks=[*sinks, keep])
+    player.run()
+    return Trajectory(np.asarray(t, dtype=float), poses, cov, relocalized, method, {}, flags)
