@@ -347,6 +347,7 @@ def live(
     status_every: float = 0.5,
     first_timeout: float = FIRST_FRAME_TIMEOUT,
     observer: Callable[[dict], None] | None = None,
+    controls: Callable[[float], object] | None = None,
 ) -> dict:
     """Localize at the board's frame rate, newest frame first: a slow filter skips frames (counted).
 
@@ -364,7 +365,11 @@ def live(
     pose.  No controls: the robot tells nothing, so the no-controls motion model runs.
     observer(dict) after each emit (the view, an MCAP file): pose (emit's dict), estimate (the ``Estimate``),
     mean (3,) or (5,) as emitted, particles (N, D) or None, readings (S,) [N], counts (the frame's raw counts),
-    reset (the filter started again: the first pose, or after a board restart), reader (the reader's counts).
+    reset (the filter started again: the first pose, or after a board restart), reader (the reader's counts),
+    controls (the mode, below, or None).
+    controls(t) -> the command (v [m/s], omega [rad/s]) for the frame at t [s], or None: then known-controls mode
+    runs while commands come and no-controls mode when they stop (``bench.controls.SwitchingEstimator``); each
+    pose then says which (``controls``: "known" or "none").
     Returns a summary: poses, off_floor, interrupted, warm_up (frames of the first second) and the reader's counts.
     """
     from floorloc.localization import FIRST_STRETCH, FloorWatch, Options, check_load, make_estimator, motion_model
@@ -373,7 +378,15 @@ def live(
         raise FloorlocError(f"live: method {method!r} cannot run live (choose {', '.join(LIVE_METHODS)})")
     options = options or Options()
     rng = np.random.default_rng(seed)
-    est = make_estimator(method, floor, options, with_controls=False, rng=rng)
+
+    def new_estimator():
+        if controls is not None:
+            from floorloc.bench.controls import SwitchingEstimator
+
+            return SwitchingEstimator(method, floor, options, rng)
+        return make_estimator(method, floor, options, with_controls=False, rng=rng)
+
+    est = new_estimator()
     latency_comp = options.latency if options.latency is not None else floor.cfg.filter.latency
     motion = motion_model(floor, options, with_controls=False) if latency_comp else None
     clock = BoardClock()
@@ -389,10 +402,10 @@ def live(
         z = calibration.to_newtons(frame.counts)
         t, dt = clock.update(frame)
         if dt is None and steps:  # the board restarted or came back: the old cloud means nothing now
-            est = make_estimator(method, floor, options, with_controls=False, rng=rng)
+            est = new_estimator()
             seen["reset"] = True
         seen["readings"] = z
-        e = est.step(None, z, FRAME_PERIOD if dt is None else dt)
+        e = est.step(None if controls is None else controls(t), z, FRAME_PERIOD if dt is None else dt)
         steps += 1
         mean = e.mean if motion is None else motion.mean(e.mean[None], None, latency_comp)[0]
         return t, e, mean
@@ -446,6 +459,8 @@ def live(
                 "status": int(frame.status),
                 "on_floor": flag,
             }
+            if controls is not None:
+                pose_msg["controls"] = est.mode
             emit(pose_msg)
             if observer:
                 observer(
@@ -458,6 +473,7 @@ def live(
                         "counts": np.asarray(frame.counts),
                         "reset": seen["reset"],
                         "reader": _stats(reader),
+                        "controls": getattr(est, "mode", None) if controls is not None else None,
                     }
                 )
                 seen["reset"] = False

@@ -11,7 +11,7 @@ from floorloc.bench.acquisition import LIVE_METHODS
 from floorloc.bench.camera.references import TAG36H11_COUNT
 from floorloc.cli import cli, options
 from floorloc.cli.options import FILE, FOLDER, POSITIVE, FiniteRange, filter_options
-from floorloc.cli.view import foxglove_options, live_outputs, mcap_option, view_options
+from floorloc.cli.view import foxglove_options, link_options, live_outputs, mcap_option, view_options
 from floorloc.config import load_config
 from floorloc.floor import Floor
 from floorloc.io.files import check_output_dir, check_output_file
@@ -191,6 +191,7 @@ def record(config, port, config_option, calibration_path, out, max_frames):
 @view_options()
 @mcap_option()
 @foxglove_options
+@link_options
 def live(config, port, config_option, calibration_path, method, particles, seed, latency, out, max_frames, **view):
     """Localize the robot on the floor in CONFIG live: one JSON pose per frame on stdout, a status line on stderr.
 
@@ -224,7 +225,7 @@ def live(config, port, config_option, calibration_path, method, particles, seed,
         )
 
     opts = filter_options(particles=particles, latency=latency)
-    with live_outputs(fl, view) as observer:  # --view, --mcap, --foxglove: bound before the field is built
+    with live_outputs(fl, view) as hooks:  # --view, --mcap, --foxglove, --controls, --publish: before the field
         _ = fl.field  # build or load the influence field before the first frame arrives
         with _reader(port) as reader:
             summary = run_live(
@@ -238,7 +239,8 @@ def live(config, port, config_option, calibration_path, method, particles, seed,
                 tum_path=out,
                 status=status,
                 max_frames=max_frames,
-                observer=observer,
+                observer=hooks.observer,
+                controls=hooks.controls,
             )
             stats = reader.stats
     click.echo(

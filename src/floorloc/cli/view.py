@@ -4,6 +4,7 @@ view's options, shared with ``live --view``.  The view's modules are imported on
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import functools
 from pathlib import Path
 
@@ -110,25 +111,62 @@ def localize_to_mcap(floor: Floor, t, readings, controls, mcap, method, seed, op
     return traj
 
 
+def link_options(f):
+    """live's --controls and --publish: the robot's commands in, the estimates out (docs/live.md)."""
+    f = click.option(
+        "--publish",
+        metavar="udp://HOST:PORT",
+        help="Send every estimate there as a JSON line (t, x, y, theta, covariance, status).",
+    )(f)
+    return click.option(
+        "--controls",
+        "controls_url",
+        metavar="udp://HOST:PORT",
+        help="Listen there for the robot's commands, JSON lines {t, v, omega}: known-controls mode while they come.",
+    )(f)
+
+
+@dataclasses.dataclass
+class LiveHooks:
+    """What ``live_outputs`` gives ``acquisition.live``: its observer and controls (each None when not asked)."""
+
+    observer: object = None
+    controls: object = None
+
+
 @contextlib.contextmanager
 def live_outputs(floor: Floor, given: dict):
-    """live's --view, --mcap and --foxglove (``given``: their options by name): their ports bound and file opened
-    -> an ``acquisition.live`` observer (None when none is asked for).  On leaving, the server stops and the MCAP
-    file is finished; a failure removes it."""
-    if not (given["view"] or given["foxglove"] or given["mcap"]):
-        yield None
+    """live's --view, --mcap, --foxglove, --controls and --publish (``given``: their options by name): their ports
+    bound and file opened -> ``LiveHooks``.  On leaving, the servers stop, the sockets close, the MCAP file is
+    finished (a failure removes it) and the datagram counts are said on stderr."""
+    from floorloc.io.udp import ControlReceiver, PosePublisher, parse_udp
+
+    hooks = LiveHooks()
+    if not any(given.get(k) for k in ("view", "foxglove", "mcap", "controls_url", "publish")):
+        yield hooks
         return
     from floorloc.view.live import LiveObserver
 
-    observer, server, sink = LiveObserver(), None, None
+    server = sink = receiver = publisher = None
+    observer = LiveObserver()
     try:
+        if given.get("controls_url"):
+            host, _ = parse_udp(given["controls_url"], "--controls")
+            receiver = ControlReceiver(*parse_udp(given["controls_url"], "--controls"))
+            click.echo(f"controls: listening on udp://{host}:{receiver.port}", err=True)
+            hooks.controls = receiver.command_at
+            observer.extra = lambda: {"commands": receiver.received, "malformed": receiver.malformed}
+        if given.get("publish"):
+            publisher = PosePublisher(*parse_udp(given["publish"], "--publish"))
+            observer.sinks.append(lambda step, status: publisher.send(pose_message(step, status)))
         if given["view"]:
-            server, publisher = start_view(floor, given["host"], given["view_port"])
-            observer.sinks.append(publisher)
+            server, view_publisher = start_view(floor, given["host"], given["view_port"])
+            observer.sinks.append(view_publisher)
         sink = start_foxglove(floor, given["mcap"], given["foxglove"], given["host"], given["foxglove_port"])
         if sink is not None:
             observer.sinks.append(sink)
-        yield observer
+        hooks.observer = observer
+        yield hooks
     except BaseException:
         if sink is not None:
             sink.abort()
@@ -139,6 +177,37 @@ def live_outputs(floor: Floor, given: dict):
             server.stop()
         if sink is not None:
             sink.close()
+        if receiver is not None:
+            receiver.close()
+            click.echo(
+                f"controls: {receiver.received} commands received, {receiver.malformed} malformed datagrams ignored",
+                err=True,
+            )
+        if publisher is not None:
+            publisher.close()
+            failed = f", {publisher.send_errors} failed" if publisher.send_errors else ""
+            click.echo(f"publish: {publisher.sent} estimates sent{failed}", err=True)
+
+
+def pose_message(step, status) -> dict:
+    """The JSON line ``--publish`` sends per estimate (docs/live.md)."""
+    cov = np.asarray(step.cov, dtype=float)
+    return {
+        "t": step.t,
+        "x": float(step.pose[0]),
+        "y": float(step.pose[1]),
+        "theta": float(step.pose[2]),
+        "cov": [[float(v) if np.isfinite(v) else None for v in row] for row in cov[:3, :3]],
+        "status": {
+            "on_floor": bool(step.on_floor),
+            "relocalized": bool(step.relocalized),
+            "ess": float(step.ess) if np.isfinite(step.ess) else None,
+            "chi2": float(step.chi2) if np.isfinite(step.chi2) else None,
+            "dropped": status.dropped,
+            "skipped": status.skipped,
+            **{k: v for k, v in status.extra.items() if k in ("controls", "malformed")},
+        },
+    }
 
 
 def check_host(host: str, allow_remote: bool) -> None:

@@ -4,7 +4,7 @@ with the reader's counters in the ``Status``."""
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -18,12 +18,13 @@ FAULTS = ("corrupted", "duplicates", "stale_channels", "saturated_channels", "st
 class LiveObserver:
     """Called by ``acquisition.live`` with each estimate's dict; hands a Step and the Status to every sink.
 
-    extra: a dict whose items the status shows as they are (e.g. the controls' mode), read at every frame.
+    extra: a callable -> a dict whose items the status shows as they are (e.g. datagram counts), at every frame;
+    the controls' mode, when ``live`` has controls, is shown as ``controls``.
     """
 
-    def __init__(self, sinks: Sequence[Sink] = (), extra: dict | None = None):
+    def __init__(self, sinks: Sequence[Sink] = (), extra: Callable[[], dict] | None = None):
         self.sinks = list(sinks)
-        self.extra = extra if extra is not None else {}
+        self.extra = extra
         self.status = Status(mode="live")
         self.k = 0
         self._times: list[float] = []
@@ -39,7 +40,9 @@ class LiveObserver:
         st.skipped = int(reader.get("skipped", 0))
         st.faults = {name: int(reader[name]) for name in FAULTS if reader.get(name)}
         st.relocalizations += bool(e.relocalized)
-        st.extra = dict(self.extra)
+        st.extra = dict(self.extra()) if self.extra is not None else {}
+        if seen.get("controls") is not None:
+            st.extra["controls"] = seen["controls"]
         mean = np.asarray(seen["mean"], dtype=float)
         step = Step(
             self.k,

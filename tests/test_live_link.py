@@ -1,0 +1,157 @@
+"""``live`` linked to the robot over UDP, on the fake board: its commands in (``--controls``), every estimate out
+(``--publish``).  Known-controls mode engages when commands come, is as accurate as offline ``localize`` with the
+same commands, and flips back (the poses say so) when they stop; garbage datagrams are counted, never fatal."""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+from conftest import EXAMPLES
+
+from floorloc.errors import FloorlocError
+from floorloc.io.recordings import read_controls, read_tum
+from floorloc.io.udp import STALE, ControlReceiver, parse_udp
+
+SIM = str(EXAMPLES / "paper_sim.toml")
+CLI = [sys.executable, "-c", "from floorloc.cli import main; main()"]
+GARBAGE = [
+    b"\xff\xfe\x00",
+    b"not json",
+    b'{"t": 1, "v": "fast", "omega": 0}',
+    b"[1, 2, 3]",
+    b'{"t": NaN, "v": 0, "omega": 0}',
+]
+STOP_AT = 4.0  # [s of board time] when the commands stop
+FRAMES = 100  # poses live prints: board time ~1 s (after the warm-up) to ~6 s
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_udp_urls_and_malformed_commands():
+    assert parse_udp("udp://127.0.0.1:9870", "--controls") == ("127.0.0.1", 9870)
+    for bad in ("tcp://127.0.0.1:1", "udp://127.0.0.1", "udp://:5", "udp://h:99999", "127.0.0.1:5"):
+        with pytest.raises(FloorlocError, match=r"^--controls .*: expected udp://HOST:PORT"):
+            parse_udp(bad, "--controls")
+    rx = ControlReceiver("127.0.0.1", 0)
+    try:
+        for g in GARBAGE:
+            rx.feed(g)
+        rx.feed(b'{"t": 10.0, "v": 0.1, "omega": 0.2}\n{"t": 10.05, "v": 0.2, "omega": 0.3}')
+        assert (rx.received, rx.malformed) == (2, len(GARBAGE))
+        assert rx.command_at(10.06) == (0.2, 0.3) and rx.command_at(10.02) == (0.1, 0.2)
+        assert rx.command_at(9.9) is None and rx.command_at(10.05 + STALE + 0.01) is None
+        with pytest.raises(FloorlocError, match=rf"^--controls udp://127.0.0.1:{rx.port}: cannot listen \(in use\)$"):
+            ControlReceiver("127.0.0.1", rx.port)
+    finally:
+        rx.close()
+
+
+def test_live_takes_commands_over_udp_and_publishes_every_estimate(tmp_path):
+    board = subprocess.Popen(
+        [*CLI, "fake-board", SIM, "--duration", "60", "--seed", "4", "--no-stdin-events"]
+        + ["--calibration-out", tmp_path / "cal.toml", "--truth-out", tmp_path / "truth"]
+        + ["--groundtruth-out", tmp_path / "gt.tum"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    publish_port = free_udp_port()
+    controls_port = None
+    listener = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    listener.bind(("127.0.0.1", publish_port))
+    listener.settimeout(0.5)
+    published: list[dict] = []
+    done = threading.Event()
+
+    def listen():
+        while not done.is_set():
+            try:
+                published.append(json.loads(listener.recv(65_507)))
+            except TimeoutError:
+                continue
+
+    def robot():
+        """The robot's commands, stamped in the recordings' time (the board's first frame + board time)."""
+        t_u, u = read_controls(tmp_path / "truth" / "controls.csv")
+        while not (tmp_path / "gt.tum").exists() or len(read_tum(tmp_path / "gt.tum")[0]) == 0:
+            time.sleep(0.01)
+        epoch = read_tum(tmp_path / "gt.tum")[0][0] - t_u[0]
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            for g in GARBAGE:
+                s.sendto(g, ("127.0.0.1", controls_port))
+            for t, (v, w) in zip(t_u, u):
+                if t > STOP_AT or done.is_set():
+                    return
+                while time.time() < epoch + t - 0.1:  # sent a little ahead of the frame it drives
+                    time.sleep(0.005)
+                s.sendto(json.dumps({"t": epoch + t, "v": v, "omega": w}).encode(), ("127.0.0.1", controls_port))
+
+    threads = [threading.Thread(target=f, daemon=True) for f in (listen, robot)]
+    try:
+        port = board.stdout.readline().strip()
+        assert port, board.stderr.read()
+        live = subprocess.Popen(
+            [*CLI, "live", SIM, "--port", port, "--calibration", tmp_path / "cal.toml", "--particles", "2000"]
+            + ["--max-frames", str(FRAMES), "--controls", "udp://127.0.0.1:0"]
+            + ["--publish", f"udp://127.0.0.1:{publish_port}"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        line = live.stderr.readline()
+        assert line.startswith("controls: listening on udp://127.0.0.1:"), line
+        controls_port = int(line.rsplit(":", 1)[1])
+        for th in threads:
+            th.start()
+        out, err = live.communicate(timeout=60)
+        time.sleep(0.3)
+    finally:
+        done.set()
+        board.terminate()
+        board.wait(timeout=10)
+        for th in threads:
+            th.join(timeout=5)
+        listener.close()
+    assert live.returncode == 0, err
+    poses = [json.loads(ln) for ln in out.splitlines()]
+    assert len(poses) == FRAMES
+    modes = [p["controls"] for p in poses]
+    t_gt, gt = read_tum(tmp_path / "gt.tum")
+    board_t = np.array([p["t"] for p in poses]) - t_gt[0]
+    known = board_t < STOP_AT - 0.05
+    assert all(m == "known" for m, k in zip(modes, known) if k)  # the commands drive the filter ...
+    assert all(m == "none" for m, t in zip(modes, board_t) if t > STOP_AT + STALE + 0.05)  # ... till they stop
+    assert f"controls: {len(GARBAGE)} malformed datagrams" not in err  # (the line names the commands first)
+    assert f", {len(GARBAGE)} malformed datagrams ignored" in err
+    # Every estimate out, as printed, with its covariance and the mode.
+    assert len(published) == FRAMES and [m["t"] for m in published] == [p["t"] for p in poses]
+    assert all(len(m["cov"]) == 3 and m["status"]["controls"] == p["controls"] for m, p in zip(published, poses))
+    # As accurate in known mode as offline localize with the same commands over the same stretch.
+    est = np.array([[p["x"], p["y"]] for p in poses])
+    t_est = np.array([p["t"] for p in poses])
+    true_xy = np.column_stack([np.interp(t_est, t_gt, gt[:, 0]), np.interp(t_est, t_gt, gt[:, 1])])
+    live_rmse = float(np.sqrt(np.mean(np.sum((est[known] - true_xy[known]) ** 2, axis=1))))
+    off = subprocess.run(
+        [*CLI, "localize", SIM, tmp_path / "truth" / "frames.csv", "--controls", tmp_path / "truth" / "controls.csv"]
+        + ["--particles", "2000", "--out", tmp_path / "off.tum"],
+        capture_output=True,
+        text=True,
+    )
+    assert off.returncode == 0, off.stderr
+    t_off, p_off = read_tum(tmp_path / "off.tum")
+    t_true, p_true = read_tum(tmp_path / "truth" / "groundtruth.tum")
+    span = (t_off >= board_t[known][0]) & (t_off <= board_t[known][-1])
+    off_rmse = float(np.sqrt(np.mean(np.sum((p_off[span, :2] - p_true[span, :2]) ** 2, axis=1))))
+    print(f"live known-controls RMSE {live_rmse * 1e3:.3f} mm, offline {off_rmse * 1e3:.3f} mm")
+    assert live_rmse < 1.5 * off_rmse + 0.1e-3
