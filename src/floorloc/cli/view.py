@@ -343,7 +343,7 @@ def replay(
         return
     per_frame = 1e3 * publisher.seconds / max(publisher.frames, 1)
     click.echo(
-        f"replay: {player.published} frames shown ({per_frame:.2f} ms/frame to serialize), "
+        f"replay: {player.published} frames shown ({per_frame:.2f} ms CPU a frame to serialize), "
         f"{player.status.extra.get('late', 0)} late, {server.dropped} dropped by the page's queues",
         err=True,
     )

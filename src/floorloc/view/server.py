@@ -238,8 +238,9 @@ class ViewServer:
 class Publisher:
     """A replay's or live loop's sink for the view: each step encoded (``encode.frame_message``) and published.
 
-    Called as ``publisher(step, status)`` with a ``replay.Step`` and an ``encode.Status``; ``seconds``: the time
-    spent encoding and handing off [s], summed (the server's per-frame cost on the run's thread).
+    Called as ``publisher(step, status)`` with a ``replay.Step`` and an ``encode.Status``; ``seconds``: the CPU
+    time the run's thread spent encoding and handing off [s], summed (its share of the server's per-frame cost;
+    wall time would also count waits for the GIL while the server's thread sends).
     """
 
     def __init__(self, server: ViewServer, floor, particles: int | None = None):
@@ -255,7 +256,7 @@ class Publisher:
 
         from floorloc.view.encode import estimated_mass, frame_header, frame_message
 
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         n = 0 if step.particles is None else len(step.particles)
         header = frame_header(
             step.k,
@@ -276,5 +277,5 @@ class Publisher:
         message = frame_message(header, step.particles, self.particles)
         self.last_message = message
         self.server.publish(message, step.pose[:2], None if step.truth is None else step.truth[:2], step.reset)
-        self.seconds += time.perf_counter() - t0
+        self.seconds += time.thread_time() - t0
         self.frames += 1

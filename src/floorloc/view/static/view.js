@@ -124,6 +124,41 @@
     if (h.truth) { robot(T, h.truth, "#1e8449"); }
     robot(T, h.pose, "#c0392b");
     ellipse(T, h);
+    inset(h);
+  }
+
+  // A box in the corner about the estimate, 12 sigma across (1 mm to 10 cm, a 1-2-5 step): the cloud, the
+  // ellipse and the truth at the scale the filter works at.
+  function zoom(h) {
+    const sxy = (h.cov[0] !== null && h.cov[2] !== null) ? Math.sqrt(Math.max(h.cov[0] + h.cov[2], 0)) : 0.01;
+    const want = Math.min(Math.max(12 * sxy, 0.001), 0.1), steps = [1, 2, 5, 10];
+    const e = Math.pow(10, Math.floor(Math.log10(want)));
+    return e * steps.find((k) => k * e >= want - 1e-12);
+  }
+  function inset(h) {
+    const size = Math.round(Math.min(canvas.width, canvas.height) * 0.28), pad = 8, ZOOM = zoom(h);
+    const x0 = canvas.width - size - pad, y0 = pad, s = size / ZOOM;
+    const [cx, cy] = h.pose;
+    const I = { s, X: (x) => x0 + size / 2 + s * (x - cx), Y: (y) => y0 + size / 2 - s * (y - cy) };
+    ctx.save();
+    ctx.fillStyle = "rgba(255,255,255,0.92)"; ctx.fillRect(x0, y0, size, size);
+    ctx.strokeStyle = "#999"; ctx.lineWidth = 1; ctx.strokeRect(x0, y0, size, size);
+    ctx.beginPath(); ctx.rect(x0, y0, size, size); ctx.clip();
+    ctx.fillStyle = "rgba(46,134,193,0.35)";
+    const p = state.particles;
+    for (let i = 0; i + 2 < p.length; i += 3) { ctx.fillRect(I.X(p[i]) - 1, I.Y(p[i + 1]) - 1, 2, 2); }
+    line(I, state.truth, "#1e8449", 1.5);
+    line(I, state.trail, "#c0392b", 1);
+    if (h.truth) {
+      ctx.strokeStyle = "#1e8449"; ctx.lineWidth = 2; ctx.beginPath();
+      ctx.arc(I.X(h.truth[0]), I.Y(h.truth[1]), 5, 0, 2 * Math.PI); ctx.stroke();
+    }
+    ctx.fillStyle = "#c0392b"; ctx.fillRect(I.X(cx) - 2, I.Y(cy) - 2, 4, 4);
+    ellipse(I, h, 1);
+    ctx.restore();
+    ctx.fillStyle = "#333"; ctx.font = "11px sans-serif";
+    const half = ZOOM * 500;
+    ctx.fillText("±" + (half < 1 ? half.toFixed(1) : half.toFixed(0)) + " mm about the estimate", x0 + 4, y0 + size - 6);
   }
 
   function line(T, pts, color, width) {
@@ -147,11 +182,11 @@
     ctx.beginPath(); ctx.moveTo(T.X(x), T.Y(y)); ctx.lineTo(T.X(x + c * reach), T.Y(y + s * reach)); ctx.stroke();
   }
 
-  function ellipse(T, h) {
+  function ellipse(T, h, least = 3) {
     const [a, b, d] = h.cov; if (a === null || b === null || d === null) { return; }
     const tr = a + d, det = a * d - b * b, disc = Math.sqrt(Math.max(tr * tr / 4 - det, 0));
     const l1 = tr / 2 + disc, l2 = Math.max(tr / 2 - disc, 0), ang = 0.5 * Math.atan2(2 * b, a - d);
-    const r1 = Math.max(2 * Math.sqrt(l1) * T.s, 3), r2 = Math.max(2 * Math.sqrt(l2) * T.s, 3);
+    const r1 = Math.max(2 * Math.sqrt(l1) * T.s, least), r2 = Math.max(2 * Math.sqrt(l2) * T.s, least);
     ctx.strokeStyle = "#c0392b"; ctx.lineWidth = 1.5; ctx.beginPath();
     ctx.ellipse(T.X(h.pose[0]), T.Y(h.pose[1]), r1, r2, -ang, 0, 2 * Math.PI); ctx.stroke();
   }
