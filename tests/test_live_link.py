@@ -1,9 +1,13 @@
-"""``live`` linked to the robot over UDP, on the fake board: its commands in (``--controls``), every estimate out
-(``--publish``).  Known-controls mode engages when commands come, is as accurate as offline ``localize`` with the
-same commands, and flips back (the poses say so) when they stop; garbage datagrams are counted, never fatal."""
+"""``live`` on the fake board with everything around it: the robot's commands in over UDP (``--controls``), every
+estimate out over UDP (``--publish``), the browser view's stream (``--view``, read by a websocket client) and an
+MCAP file (``--mcap``).  Known-controls mode engages when commands come, is as accurate as offline ``localize``
+with the same commands, and flips back (the poses say so) when they stop; garbage datagrams are counted, never
+fatal; the view's tab gets every estimate."""
 
 from __future__ import annotations
 
+import asyncio
+import importlib.util
 import json
 import socket
 import subprocess
@@ -14,10 +18,15 @@ import time
 import numpy as np
 import pytest
 from conftest import EXAMPLES
+from websockets.asyncio.client import connect
 
+from floorloc.config import load_config
 from floorloc.errors import FloorlocError
-from floorloc.io.recordings import read_controls, read_tum
+from floorloc.floor import Floor
+from floorloc.io.recordings import read_controls, read_frames, read_tum
 from floorloc.io.udp import STALE, ControlReceiver, parse_udp
+from floorloc.localization import Options, controls_for_frames, localize
+from floorloc.view.encode import decode_frame
 
 SIM = str(EXAMPLES / "paper_sim.toml")
 CLI = [sys.executable, "-c", "from floorloc.cli import main; main()"]
@@ -28,8 +37,9 @@ GARBAGE = [
     b"[1, 2, 3]",
     b'{"t": NaN, "v": 0, "omega": 0}',
 ]
-STOP_AT = 4.0  # [s of board time] when the commands stop
-FRAMES = 100  # poses live prints: board time ~1 s (after the warm-up) to ~6 s
+FRAMES = 80  # poses live prints (4 s)
+STOP_AFTER = 40  # the robot stops sending once this many estimates have come back
+PARTICLES = 2000
 
 
 def free_udp_port() -> int:
@@ -57,9 +67,10 @@ def test_udp_urls_and_malformed_commands():
         rx.close()
 
 
-def test_live_takes_commands_over_udp_and_publishes_every_estimate(tmp_path):
+def test_live_takes_commands_over_udp_and_every_estimate_goes_out(tmp_path):
+    with_mcap = all(importlib.util.find_spec(m) for m in ("foxglove", "mcap"))  # the [test] extra
     board = subprocess.Popen(
-        [*CLI, "fake-board", SIM, "--duration", "60", "--seed", "4", "--no-stdin-events"]
+        [*CLI, "fake-board", SIM, "--duration", "8", "--seed", "4", "--no-stdin-events"]
         + ["--calibration-out", tmp_path / "cal.toml", "--truth-out", tmp_path / "truth"]
         + ["--groundtruth-out", tmp_path / "gt.tum"],
         stdout=subprocess.PIPE,
@@ -73,6 +84,7 @@ def test_live_takes_commands_over_udp_and_publishes_every_estimate(tmp_path):
     listener.settimeout(0.5)
     published: list[dict] = []
     done = threading.Event()
+    last_sent = [np.inf]  # board time [s] of the last command sent
 
     def listen():
         while not done.is_set():
@@ -91,31 +103,48 @@ def test_live_takes_commands_over_udp_and_publishes_every_estimate(tmp_path):
             for g in GARBAGE:
                 s.sendto(g, ("127.0.0.1", controls_port))
             for t, (v, w) in zip(t_u, u):
-                if t > STOP_AT or done.is_set():
+                if len(published) >= STOP_AFTER or done.is_set():
                     return
                 while time.time() < epoch + t - 0.1:  # sent a little ahead of the frame it drives
                     time.sleep(0.005)
                 s.sendto(json.dumps({"t": epoch + t, "v": v, "omega": w}).encode(), ("127.0.0.1", controls_port))
+                last_sent[0] = t
+
+    async def tab(url):
+        got = []
+        async with connect(url) as ws:
+            try:
+                while True:
+                    m = await asyncio.wait_for(ws.recv(), 20)
+                    if isinstance(m, bytes):
+                        got.append(decode_frame(m)[0])
+            except Exception:  # the server closes when live ends
+                pass
+        return got
 
     threads = [threading.Thread(target=f, daemon=True) for f in (listen, robot)]
     try:
         port = board.stdout.readline().strip()
         assert port, board.stderr.read()
         live = subprocess.Popen(
-            [*CLI, "live", SIM, "--port", port, "--calibration", tmp_path / "cal.toml", "--particles", "2000"]
+            [*CLI, "live", SIM, "--port", port, "--calibration", tmp_path / "cal.toml", "--particles", str(PARTICLES)]
             + ["--max-frames", str(FRAMES), "--controls", "udp://127.0.0.1:0"]
-            + ["--publish", f"udp://127.0.0.1:{publish_port}"],
+            + ["--publish", f"udp://127.0.0.1:{publish_port}", "--view", "--view-port", "0"]
+            + (["--mcap", tmp_path / "live.mcap"] if with_mcap else []),
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
         )
         line = live.stderr.readline()
-        assert line.startswith("controls: listening on udp://127.0.0.1:"), line
+        assert line.startswith("controls: listening on udp://127.0.0.1:"), line + live.stderr.read()
         controls_port = int(line.rsplit(":", 1)[1])
+        line = live.stderr.readline()
+        assert line.startswith("view: http://127.0.0.1:"), line
         for th in threads:
             th.start()
+        frames = asyncio.run(tab(line.split()[1].replace("http", "ws") + "ws"))
         out, err = live.communicate(timeout=60)
-        time.sleep(0.3)
+        time.sleep(0.2)
     finally:
         done.set()
         board.terminate()
@@ -128,30 +157,40 @@ def test_live_takes_commands_over_udp_and_publishes_every_estimate(tmp_path):
     assert len(poses) == FRAMES
     modes = [p["controls"] for p in poses]
     t_gt, gt = read_tum(tmp_path / "gt.tum")
-    board_t = np.array([p["t"] for p in poses]) - t_gt[0]
-    known = board_t < STOP_AT - 0.05
+    t_est = np.array([p["t"] for p in poses])
+    board_t = t_est - t_gt[0]
+    known, stopped = board_t < last_sent[0] - 0.05, board_t > last_sent[0] + STALE + 0.05
+    assert known.sum() >= 30 and stopped.sum() >= 20, (known.sum(), stopped.sum())
     assert all(m == "known" for m, k in zip(modes, known) if k)  # the commands drive the filter ...
-    assert all(m == "none" for m, t in zip(modes, board_t) if t > STOP_AT + STALE + 0.05)  # ... till they stop
-    assert f"controls: {len(GARBAGE)} malformed datagrams" not in err  # (the line names the commands first)
+    assert all(m == "none" for m, k in zip(modes, stopped) if k)  # ... till they stop
     assert f", {len(GARBAGE)} malformed datagrams ignored" in err
-    # Every estimate out, as printed, with its covariance and the mode.
+    # Every estimate out over UDP, as printed, with its covariance and the mode.
     assert len(published) == FRAMES and [m["t"] for m in published] == [p["t"] for p in poses]
     assert all(len(m["cov"]) == 3 and m["status"]["controls"] == p["controls"] for m, p in zip(published, poses))
+    # ... and to the view's tab (connected before the first pose: the first second is warm-up), none dropped.
+    assert [h["k"] for h in frames] == list(range(FRAMES)) and [h["t"] for h in frames] == list(t_est)
+    assert frames[0]["reset"] and frames[-1]["status"]["mode"] == "live" and frames[-1]["n"] == PARTICLES
+    assert [h["status"]["controls"] for h in frames] == modes and frames[-1]["status"]["malformed"] == len(GARBAGE)
     # As accurate in known mode as offline localize with the same commands over the same stretch.
     est = np.array([[p["x"], p["y"]] for p in poses])
-    t_est = np.array([p["t"] for p in poses])
     true_xy = np.column_stack([np.interp(t_est, t_gt, gt[:, 0]), np.interp(t_est, t_gt, gt[:, 1])])
     live_rmse = float(np.sqrt(np.mean(np.sum((est[known] - true_xy[known]) ** 2, axis=1))))
-    off = subprocess.run(
-        [*CLI, "localize", SIM, tmp_path / "truth" / "frames.csv", "--controls", tmp_path / "truth" / "controls.csv"]
-        + ["--particles", "2000", "--out", tmp_path / "off.tum"],
-        capture_output=True,
-        text=True,
-    )
-    assert off.returncode == 0, off.stderr
-    t_off, p_off = read_tum(tmp_path / "off.tum")
+    cfg = load_config(SIM)
+    rec = read_frames(tmp_path / "truth" / "frames.csv", sensor_ids=cfg.sensor_ids)
+    n = int(np.searchsorted(rec.t, board_t[known][-1], side="right"))
+    u = controls_for_frames(rec.t[:n], *read_controls(tmp_path / "truth" / "controls.csv"))
+    off = localize(Floor(cfg), rec.t[:n], rec.readings[:n], u, seed=0, options=Options(particles=PARTICLES))
     t_true, p_true = read_tum(tmp_path / "truth" / "groundtruth.tum")
-    span = (t_off >= board_t[known][0]) & (t_off <= board_t[known][-1])
-    off_rmse = float(np.sqrt(np.mean(np.sum((p_off[span, :2] - p_true[span, :2]) ** 2, axis=1))))
+    span = off.t >= board_t[known][0]
+    off_rmse = float(np.sqrt(np.mean(np.sum((off.poses[span, :2] - p_true[:n][span, :2]) ** 2, axis=1))))
     print(f"live known-controls RMSE {live_rmse * 1e3:.3f} mm, offline {off_rmse * 1e3:.3f} mm")
     assert live_rmse < 1.5 * off_rmse + 0.1e-3
+    if with_mcap:  # the same estimates in the file, with the board's raw counts
+        from mcap.reader import make_reader
+
+        with open(tmp_path / "live.mcap", "rb") as fh:
+            counts = {ch.topic: 0 for ch in make_reader(fh).get_summary().channels.values()}
+            fh.seek(0)
+            for _, ch, _ in make_reader(fh).iter_messages():
+                counts[ch.topic] += 1
+        assert counts["/floorloc/estimate"] == counts["/floorloc/raw"] == counts["/floorloc/status"] == FRAMES

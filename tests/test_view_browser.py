@@ -12,8 +12,14 @@ import signal
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 from conftest import EXAMPLES, require
+
+from floorloc.config import load_config
+from floorloc.floor import Floor
+from floorloc.io.runs import write_run
+from floorloc.sim import simulate
 
 SIM = str(EXAMPLES / "paper_sim.toml")
 CLI = [sys.executable, "-c", "from floorloc.cli import main; main()"]
@@ -64,10 +70,7 @@ def test_the_page_draws_the_replay_and_reconnects_after_a_restart(tmp_path):
     sync_api = require("playwright.sync_api", "the browser test of the view")
     exe = chromium()
     run_dir = tmp_path / "run"
-    made = subprocess.run(
-        [*CLI, "simulate", SIM, "--duration", "8", "--seed", "1", "--out", run_dir], capture_output=True, text=True
-    )
-    assert made.returncode == 0, made.stderr
+    write_run(simulate(Floor(load_config(SIM)), "figure8", 8.0, rng=np.random.default_rng(1)), run_dir)
     proc, url = start_replay(run_dir)
     port = url.rsplit(":", 1)[1].strip("/")
     try:
