@@ -523,6 +523,11 @@ INPUT_CASES = {
         2,
         "--host 192.168.1.4: not a loopback address; add --allow-remote",
     ),
+    "live: --controls not a UDP address": (
+        lambda t, r: [*_calibrated("live", t, t / "x.tum"), "--controls", "tcp://127.0.0.1:9870"],
+        2,
+        "'--controls': tcp://127.0.0.1:9870: expected udp://HOST:PORT",
+    ),
     "replay: nowhere to show it": (lambda t, r: ["replay", SIM, r], 2, "replay: give --view, --foxglove or --mcap"),
     "fake-board: an event too large": (
         lambda t, r: ["fake-board", SIM, "--robot", "none", "--events", "1 garbage 1000000000000"],
@@ -575,6 +580,26 @@ def test_bad_input_is_one_line(case, tmp_path, recording):
     res = invoke(*args)
     assert_one_line(res, code, message)
     assert listing(tmp_path) == before
+
+
+def test_garbage_datagrams_are_counted_never_fatal():
+    import socket
+    import time
+
+    from floorloc.io.udp import ControlReceiver
+
+    rx = ControlReceiver("127.0.0.1", 0)
+    try:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            for junk in (b"\x00\xff" * 300, b"{", b'{"t": "x"}', b'{"t": 1, "v": 0, "omega": Infinity}', b"null"):
+                s.sendto(junk, ("127.0.0.1", rx.port))
+            s.sendto(b'{"t": 5.0, "v": 0.1, "omega": 0.0}', ("127.0.0.1", rx.port))
+            deadline = time.monotonic() + 5
+            while rx.received + rx.malformed < 6 and time.monotonic() < deadline:
+                time.sleep(0.01)
+        assert (rx.malformed, rx.received) == (5, 1) and rx.command_at(5.0) == (0.1, 0.0)
+    finally:
+        rx.close()
 
 
 @pytest.mark.parametrize("option", ["--port", "--foxglove-port"])

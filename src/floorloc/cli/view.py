@@ -111,16 +111,30 @@ def localize_to_mcap(floor: Floor, t, readings, controls, mcap, method, seed, op
     return traj
 
 
+def _udp_url(ctx, param, value):
+    """A click callback: udp://HOST:PORT checked before the command does anything (the value is kept)."""
+    from floorloc.io.udp import parse_udp
+
+    if value is not None:
+        try:
+            parse_udp(value, param.opts[0])
+        except FloorlocError as exc:
+            raise click.BadParameter(str(exc).removeprefix(param.opts[0] + " ")) from None
+    return value
+
+
 def link_options(f):
     """live's --controls and --publish: the robot's commands in, the estimates out (docs/live.md)."""
     f = click.option(
         "--publish",
+        callback=_udp_url,
         metavar="udp://HOST:PORT",
         help="Send every estimate there as a JSON line (t, x, y, theta, covariance, status).",
     )(f)
     return click.option(
         "--controls",
         "controls_url",
+        callback=_udp_url,
         metavar="udp://HOST:PORT",
         help="Listen there for the robot's commands, JSON lines {t, v, omega}: known-controls mode while they come.",
     )(f)
