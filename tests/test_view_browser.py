@@ -57,7 +57,7 @@ def start_replay(run_dir, port="0"):
     if not line.startswith("view: http://127.0.0.1:"):
         proc.kill()
         pytest.fail(f"replay printed {line!r}: {proc.stderr.read()}")
-    return proc, line.split(" ", 1)[1]
+    return proc, line.split()[1]
 
 
 def stop(proc) -> str:

@@ -6,6 +6,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import functools
+import signal
 from pathlib import Path
 
 import click
@@ -51,7 +52,7 @@ def view_options(port_names=("--view-port",)):
                     "--host",
                     default="127.0.0.1",
                     show_default=True,
-                    help="The view's interface; another than loopback needs --allow-remote.",
+                    help="The interface of --view and --foxglove; another than loopback needs --allow-remote.",
                 ),
                 click.option(
                     "--allow-remote",
@@ -224,6 +225,31 @@ def pose_message(step, status) -> dict:
     }
 
 
+def _first(player):
+    """on_open for the view: the first page that opens starts the replay."""
+    started = []
+
+    def opened():
+        if not started:
+            started.append(True)
+            player.command({"cmd": "play"})
+
+    return opened
+
+
+def _stop_on_sigterm():
+    """SIGTERM ends a replay as Ctrl-C does (the MCAP file finished, the servers stopped); -> the old handler,
+    None where it cannot be set (not the main thread)."""
+
+    def stop(signum, frame):
+        raise KeyboardInterrupt
+
+    try:
+        return signal.signal(signal.SIGTERM, stop)
+    except ValueError:
+        return None
+
+
 def check_host(host: str, allow_remote: bool) -> None:
     """A usage error for a non-loopback --host without --allow-remote; a warning with it."""
     from floorloc.view.server import is_loopback
@@ -237,16 +263,16 @@ def check_host(host: str, allow_remote: bool) -> None:
     click.echo(f"warning: the view on {host} is open to other machines, with no authentication", err=True)
 
 
-def start_view(floor: Floor, host: str, port: int, on_command=None, duration=None, t0: float = 0.0):
+def start_view(floor: Floor, host: str, port: int, on_command=None, duration=None, t0: float = 0.0, on_open=None):
     """Bind the view's server, send it the floor; -> (server, publisher).  Prints the URL on stderr (live's stdout
     is its poses)."""
     from floorloc.view.encode import scene
     from floorloc.view.server import Publisher, ViewServer
 
-    server = ViewServer(host, port, on_command=on_command)
+    server = ViewServer(host, port, on_command=on_command, on_open=on_open)
     url = server.start()
     server.set_scene(scene(floor, duration=duration, t0=t0))
-    click.echo(f"view: {url}", err=True)
+    click.echo(f"view: {url}" + (" (the replay starts when a page opens)" if on_open else ""), err=True)
     return server, Publisher(server, floor)
 
 
@@ -331,9 +357,14 @@ def replay(
     # The ports first (a port in use is said before the influence field is built), then the floor.
     server = publisher = sink = None
     ok = False
+    previous = _stop_on_sigterm()
     try:
-        if view:
-            server, publisher = start_view(fl, host, view_port, player.command, player.duration, float(t[0]))
+        if view:  # the replay waits for the first page (paused until then)
+            player.paused = True
+            player.status.mode = "waiting for a page"
+            server, publisher = start_view(
+                fl, host, view_port, player.command, player.duration, float(t[0]), on_open=_first(player)
+            )
             player.sinks.append(publisher)
         sink = start_foxglove(fl, mcap, foxglove, host, foxglove_port)
         if sink is not None:
@@ -345,6 +376,8 @@ def replay(
         ok = True
     finally:
         player.stop()
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
         if server is not None:
             server.stop()
         if sink is not None and ok:

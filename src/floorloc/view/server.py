@@ -57,12 +57,19 @@ class ViewServer:
 
     host: the interface (loopback unless the caller has been told otherwise); port: 0 picks a free one.
     on_command(dict): each valid command a tab sends ({"cmd": "pause" | "play" | "seek", "t": s}), called on
-    the server's thread.  Counters: ``sent`` messages, ``dropped`` (tabs' queues full), ``bad_commands``.
+    the server's thread; on_open(): each time a tab connects (a replay waits for the first).  Counters: ``sent``
+    messages, ``dropped`` (tabs' queues full), ``bad_commands``.
     """
 
-    def __init__(self, host: str = "127.0.0.1", port: int = 8765, on_command: Callable[[dict], None] | None = None):
+    def __init__(
+        self,
+        host: str = "127.0.0.1",
+        port: int = 8765,
+        on_command: Callable[[dict], None] | None = None,
+        on_open: Callable[[], None] | None = None,
+    ):
         self.host, self.port = host, port
-        self.on_command = on_command
+        self.on_command, self.on_open = on_command, on_open
         self.sent = self.dropped = self.bad_commands = 0
         self._scene = json.dumps({"type": "scene"})
         self._trail: collections.deque = collections.deque(maxlen=TRAIL_POINTS)
@@ -197,6 +204,8 @@ class ViewServer:
         hello = json.dumps({"type": "trail", "trail": list(self._trail), "truth": list(self._truth)})
         self._queues.add(q)
         sender = asyncio.create_task(self._sender(ws, q, (self._scene, hello)))
+        if self.on_open is not None:
+            self.on_open()
         try:
             async for text in ws:
                 self._command(text)

@@ -2,7 +2,8 @@
 "use strict";
 (function () {
   const canvas = document.getElementById("floor");
-  const ctx = canvas.getContext("2d");
+  const zcanvas = document.getElementById("zoom");
+  let ctx = canvas.getContext("2d");  // line() and ellipse() draw on ctx: the inset swaps it for its own
   const $ = (id) => document.getElementById(id);
   const state = { scene: null, frame: null, particles: new Float32Array(0), trail: [], truth: [], received: 0,
                   connected: false, paused: false, ws: null, retry: 500 };
@@ -127,7 +128,7 @@
     inset(h);
   }
 
-  // A box in the corner about the estimate, 12 sigma across (1 mm to 10 cm, a 1-2-5 step): the cloud, the
+  // A second canvas about the estimate, 12 sigma across (1 mm to 10 cm, a 1-2-5 step): the cloud, the
   // ellipse and the truth at the scale the filter works at.
   function zoom(h) {
     const sxy = (h.cov[0] !== null && h.cov[2] !== null) ? Math.sqrt(Math.max(h.cov[0] + h.cov[2], 0)) : 0.01;
@@ -136,14 +137,15 @@
     return e * steps.find((k) => k * e >= want - 1e-12);
   }
   function inset(h) {
-    const size = Math.round(Math.min(canvas.width, canvas.height) * 0.28), pad = 8, ZOOM = zoom(h);
-    const x0 = canvas.width - size - pad, y0 = pad, s = size / ZOOM;
+    const main = ctx, dpr = window.devicePixelRatio || 1;
+    const size = Math.round(zcanvas.clientWidth * dpr), ZOOM = zoom(h);
+    if (zcanvas.width !== size) { zcanvas.width = size; zcanvas.height = size; }
+    ctx = zcanvas.getContext("2d");
+    const x0 = 0, y0 = 0, s = size / ZOOM;
     const [cx, cy] = h.pose;
     const I = { s, X: (x) => x0 + size / 2 + s * (x - cx), Y: (y) => y0 + size / 2 - s * (y - cy) };
     ctx.save();
-    ctx.fillStyle = "rgba(255,255,255,0.92)"; ctx.fillRect(x0, y0, size, size);
-    ctx.strokeStyle = "#999"; ctx.lineWidth = 1; ctx.strokeRect(x0, y0, size, size);
-    ctx.beginPath(); ctx.rect(x0, y0, size, size); ctx.clip();
+    ctx.clearRect(0, 0, size, size);
     ctx.fillStyle = "rgba(46,134,193,0.35)";
     const p = state.particles;
     for (let i = 0; i + 2 < p.length; i += 3) { ctx.fillRect(I.X(p[i]) - 1, I.Y(p[i + 1]) - 1, 2, 2); }
@@ -159,6 +161,7 @@
     ctx.fillStyle = "#333"; ctx.font = "11px sans-serif";
     const half = ZOOM * 500;
     ctx.fillText("±" + (half < 1 ? half.toFixed(1) : half.toFixed(0)) + " mm about the estimate", x0 + 4, y0 + size - 6);
+    ctx = main;
   }
 
   function line(T, pts, color, width) {
