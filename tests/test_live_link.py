@@ -194,3 +194,27 @@ def test_live_takes_commands_over_udp_and_every_estimate_goes_out(tmp_path):
             for _, ch, _ in make_reader(fh).iter_messages():
                 counts[ch.topic] += 1
         assert counts["/floorloc/estimate"] == counts["/floorloc/raw"] == counts["/floorloc/status"] == FRAMES
+
+
+def test_switching_estimator_is_localize_with_controls_then_keeps_its_cloud_without():
+    from floorloc.bench.controls import KNOWN, NONE, SwitchingEstimator
+    from floorloc.evaluation import frame_intervals
+    from floorloc.sim import simulate
+
+    floor = Floor(load_config(SIM))
+    run = simulate(floor, "figure8", 3.0, rng=np.random.default_rng(6))
+    options = Options(particles=800)
+    offline = localize(floor, run.t, run.readings, run.controls, seed=5, options=options)
+    est = SwitchingEstimator("pf", floor, options, np.random.default_rng(5))
+    half = len(run.t) // 2
+    poses, modes = [], []
+    for k, dt in enumerate(frame_intervals(run.t)):
+        e = est.step(run.controls[k] if k < half else None, run.readings[k], float(dt))
+        poses.append(e.mean[:3])
+        modes.append(est.mode)
+        assert e.mean.shape == (5,) and e.cov.shape == (5, 5)
+    poses = np.array(poses)
+    assert modes == [KNOWN] * half + [NONE] * (len(run.t) - half) and est.switches == 1
+    assert np.allclose(poses[:half], offline.poses[:half], atol=1e-12)  # known mode is localize with controls
+    err = np.hypot(*(poses[half:, :2] - run.truth[half:, :2]).T)
+    assert err.max() < 2e-3  # the cloud carried over: no re-initialization, no jump
