@@ -7,7 +7,9 @@ Two figures, on examples/paper_sim.toml's floor and a cloud of 10^4 particles (d
     hand-off to the server's loop), median and 99th percentile over --frames calls, no tab open;
   * stream: --stream frames published at 20 Hz to --clients tabs (websocket clients in another process), the
     server process's CPU time (its run thread and its asyncio loop together) per frame, and whether every tab
-    received every frame (none dropped on loopback).
+    received every frame (none dropped on loopback);
+  * mcap: the same frames logged to an MCAP file (``view.foxglove.FoxgloveSink``, 500 particles a frame), CPU
+    time per frame, where the [foxglove] extra is installed.
 The target (issue 13): <= 2 ms a frame at 20 Hz with 10^4 particles.
 """
 
@@ -104,7 +106,25 @@ def main(argv=None) -> dict:
         cpu = time.process_time() - cpu0
         tabs.wait(timeout=10)
         frame_bytes = len(pub.last_message)
+    mcap_ms = None
+    try:
+        import tempfile
+
+        from floorloc.view.foxglove import FoxgloveSink
+
+        with tempfile.TemporaryDirectory() as tmp:
+            sink = FoxgloveSink(floor, mcap=Path(tmp) / "bench.mcap")
+            mcap_cpu = []
+            for step in steps(floor, args.particles, args.stream, rng):
+                t0 = time.thread_time()
+                sink(step, status)
+                mcap_cpu.append(time.thread_time() - t0)
+            sink.close()
+        mcap_ms = float(np.median(mcap_cpu) * 1e3)
+    except ImportError:
+        pass
     result = {
+        "mcap_ms_median": mcap_ms,
         "particles": args.particles,
         "sent_particles": pub.particles,
         "encode_ms_median": float(np.median(encode_ms)),
@@ -125,6 +145,7 @@ def main(argv=None) -> dict:
             f"{result['encode_ms_median']:.3f} ms median, {result['encode_ms_p99']:.3f} ms p99 over {args.frames};\n"
             f"streaming {args.stream} frames at 20 Hz to {args.clients} tabs: {result['stream_cpu_ms_per_frame']:.3f}"
             f" ms CPU a frame (server process), received {received}, dropped {server.dropped}"
+            + ("" if mcap_ms is None else f";\nMCAP file: {mcap_ms:.3f} ms CPU a frame (median)")
         )
     return result
 
