@@ -48,7 +48,8 @@ def scene(floor: Floor, title: str = "", duration: float | None = None, t0: floa
     """The floor as the page draws it (sent once per connection, as JSON).
 
     extent [m]; panel (Lx, Ly) [m] and panels (nx, ny): seams at every multiple of the panel's size; supports
-    (K, 2) [m]; sensors: id, kind, unit, x, y [m], full (the reading [N or Pa] a bar fills to); robot: wheels
+    (K, 2) [m]; sensors: id, kind, unit, x, y [m], full (the reading [N or Pa] a bar fills to: twice a load cell's
+    share of the robot's weight, 300 noise sigmas of a stress sensor); robot: wheels
     (W, 2) [m] in the body frame and their hull (the footprint drawn); duration [s] of a replay (None live), t0 [s]
     its first frame's time (a seek's offsets count from it).
     """
@@ -60,7 +61,7 @@ def scene(floor: Floor, title: str = "", duration: float | None = None, t0: floa
     weight = robot.weight if robot is not None else 1.0
     sensors = []
     for s in cfg.sensors:
-        full = 2.0 * weight / n_cells if s.kind == "load_cell" else 3.0 * s.noise_std * 100
+        full = 2.0 * weight / n_cells if s.kind == "load_cell" else 300.0 * s.noise_std
         sensors.append(
             {"id": s.id, "kind": s.kind, "unit": s.unit, "x": s.position[0], "y": s.position[1], "full": full}
         )

@@ -16,10 +16,12 @@ import ipaddress
 import json
 import logging
 import threading
+import time
 from collections.abc import Callable
 from importlib import resources
 
 from floorloc.errors import FloorlocError
+from floorloc.view.encode import VIEW_PARTICLES, estimated_mass, frame_header, frame_message
 
 log = logging.getLogger(__name__)
 
@@ -253,18 +255,12 @@ class Publisher:
     """
 
     def __init__(self, server: ViewServer, floor, particles: int | None = None):
-        from floorloc.view.encode import VIEW_PARTICLES
-
         self.server, self.floor = server, floor
         self.particles = particles or VIEW_PARTICLES
         self.frames, self.seconds = 0, 0.0
         self.last_message = b""
 
     def __call__(self, step, status) -> None:
-        import time
-
-        from floorloc.view.encode import estimated_mass, frame_header, frame_message
-
         t0 = time.thread_time()
         n = 0 if step.particles is None else len(step.particles)
         header = frame_header(
