@@ -106,6 +106,23 @@ def test_the_page_draws_the_replay_and_reconnects_after_a_restart(tmp_path):
             assert page.inner_text("#s-chi2") != "–" and page.inner_text("#s-n") == "1000"
             assert page.inner_text("#s-mass").endswith("kg") and page.inner_text("#s-err").endswith("mm")
             assert page.inner_text("#conn") == "connected"
+            # Pause stops the frames; a seek while paused shows the frame it moved to; play goes on from there.
+            page.click("#pause")
+            assert page.inner_text("#pause") == "play"
+            page.wait_for_timeout(400)
+            held = page.evaluate("window.floorlocView.frame.k")
+            page.wait_for_timeout(400)
+            assert page.evaluate("window.floorlocView.frame.k") == held
+            page.click("#pause")  # play, then pause again: the button follows
+            page.wait_for_function(f"window.floorlocView.frame.k > {held}", timeout=TIMEOUT_MS)
+            page.click("#pause")
+            page.evaluate(
+                "(() => { const s = document.getElementById('seek'); s.value = 1.0; s.dispatchEvent(new Event('change')); })()"
+            )
+            page.wait_for_function("window.floorlocView.frame.k === 20", timeout=TIMEOUT_MS)
+            assert page.evaluate("window.floorlocView.trail.length") == 1  # the trail starts again at the seek
+            page.click("#pause")  # now "play"
+            page.wait_for_function("window.floorlocView.frame.k > 25", timeout=TIMEOUT_MS)
             # A restart on the same port: the page says it lost the server, then picks the new one up by itself.
             err = stop(proc)
             assert "frames shown" in err, err

@@ -78,7 +78,9 @@
     const known = ["rate", "dropped", "skipped", "faults", "relocalizations", "mode"];
     const extra = Object.keys(s).filter((k) => !known.includes(k)).map((k) => k + " " + s[k]);
     $("s-extra").textContent = extra.length ? extra.join(", ") : "–";
-    state.paused = s.mode === "paused"; $("pause").textContent = state.paused ? "play" : "pause";
+    // The server's mode, unless the button was just pressed (frames sent before it still arrive).
+    if (performance.now() - (state.clicked || 0) > 500 || s.mode === "paused") { state.paused = s.mode === "paused"; }
+    $("pause").textContent = state.paused ? "play" : "pause";
     if (!state.seeking) { $("seek").value = h.t - (state.scene && state.scene.t0 || 0); }
     $("seek-t").textContent = fmt(h.t, 1) + " s";
   }
@@ -195,7 +197,10 @@
   }
 
   function send(cmd) { if (state.ws && state.ws.readyState === 1) { state.ws.send(JSON.stringify(cmd)); } }
-  $("pause").onclick = () => send({ cmd: state.paused ? "play" : "pause" });
+  $("pause").onclick = () => {  // says what it did at once: a paused replay sends no frame to say so
+    send({ cmd: state.paused ? "play" : "pause" });
+    state.clicked = performance.now(); state.paused = !state.paused; $("pause").textContent = state.paused ? "play" : "pause";
+  };
   $("seek").oninput = () => { state.seeking = true; };
   $("seek").onchange = () => { state.seeking = false; send({ cmd: "seek", t: Number($("seek").value) }); };
   window.addEventListener("resize", draw);
