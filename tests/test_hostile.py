@@ -200,6 +200,24 @@ OUTPUT_CASES = {
         lambda t, r: ["localize", SIM, r / "frames.csv", "--out", "/proc/est.tum"],
         "folder /proc is not writable",
     ),
+    # --mcap FILE (localize, replay, live): checked before anything is read or bound
+    "localize --mcap read-only": (
+        lambda t, r: ["localize", SIM, r / "frames.csv", "--out", t / "e.tum", "--mcap", _readonly(t) / "r.mcap"],
+        "is not writable",
+    ),
+    "localize --mcap in /proc": (
+        lambda t, r: ["localize", SIM, r / "frames.csv", "--out", t / "e.tum", "--mcap", "/proc/r.mcap"],
+        "folder /proc is not writable",
+    ),
+    "replay --mcap read-only": (lambda t, r: ["replay", SIM, r, "--mcap", _readonly(t) / "r.mcap"], "is not writable"),
+    "replay --mcap in /proc": (
+        lambda t, r: ["replay", SIM, r, "--mcap", "/proc/r.mcap"],
+        "folder /proc is not writable",
+    ),
+    "live --mcap in /proc": (
+        lambda t, r: [*_calibrated("live", t, t / "x.tum"), "--mcap", "/proc/r.mcap"],
+        "folder /proc is not writable",
+    ),
     # simulate --out DIR, floor --plot FILE
     "simulate --out under a file": (lambda t, r: ["simulate", SIM, "--out", t / "file" / "s"], "file is not a folder"),
     "simulate groundtruth.tum a directory": (
@@ -495,6 +513,22 @@ INPUT_CASES = {
         1,
         "tag_height 2 m must be below the camera (1 m above the floor)",
     ),
+    "replay: a non-loopback --host without --allow-remote": (
+        lambda t, r: ["replay", SIM, r, "--view", "--host", "0.0.0.0"],
+        2,
+        "--host 0.0.0.0: not a loopback address; add --allow-remote",
+    ),
+    "live: a non-loopback --host without --allow-remote": (
+        lambda t, r: [*_calibrated("live", t, t / "x.tum"), "--view", "--host", "192.168.1.4"],
+        2,
+        "--host 192.168.1.4: not a loopback address; add --allow-remote",
+    ),
+    "live: --controls not a UDP address": (
+        lambda t, r: [*_calibrated("live", t, t / "x.tum"), "--controls", "tcp://127.0.0.1:9870"],
+        2,
+        "'--controls': tcp://127.0.0.1:9870: expected udp://HOST:PORT",
+    ),
+    "replay: nowhere to show it": (lambda t, r: ["replay", SIM, r], 2, "replay: give --view, --foxglove or --mcap"),
     "fake-board: an event too large": (
         lambda t, r: ["fake-board", SIM, "--robot", "none", "--events", "1 garbage 1000000000000"],
         1,
@@ -574,6 +608,41 @@ def test_bad_input_is_one_line(case, tmp_path, recording):
     res = invoke(*args)
     assert_one_line(res, code, message)
     assert listing(tmp_path) == before
+
+
+def test_garbage_datagrams_are_counted_never_fatal():
+    import socket
+    import time
+
+    from floorloc.io.udp import ControlReceiver
+
+    rx = ControlReceiver("127.0.0.1", 0)
+    try:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            for junk in (b"\x00\xff" * 300, b"{", b'{"t": "x"}', b'{"t": 1, "v": 0, "omega": Infinity}', b"null"):
+                s.sendto(junk, ("127.0.0.1", rx.port))
+            s.sendto(b'{"t": 5.0, "v": 0.1, "omega": 0.0}', ("127.0.0.1", rx.port))
+            deadline = time.monotonic() + 5
+            while rx.received + rx.malformed < 6 and time.monotonic() < deadline:
+                time.sleep(0.01)
+        assert (rx.malformed, rx.received) == (5, 1) and rx.command_at(5.0) == (0.1, 0.0)
+    finally:
+        rx.close()
+
+
+@pytest.mark.parametrize("option", ["--port", "--foxglove-port"])
+def test_a_port_in_use_is_one_line_before_the_floor_is_built(option, tmp_path, recording):
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        view = ["--view"] if option == "--port" else ["--foxglove"]
+        before = listing(tmp_path)
+        res = invoke("replay", SIM, recording, *view, option, port, "--mcap", tmp_path / "r.mcap")
+    assert_one_line(res, 1, f"cannot serve on 127.0.0.1:{port}")
+    assert listing(tmp_path) == before and not (tmp_path / "cache").exists()
 
 
 @pytest.mark.parametrize(

@@ -11,6 +11,7 @@ from floorloc.bench.acquisition import LIVE_METHODS
 from floorloc.bench.camera.references import TAG36H11_COUNT
 from floorloc.cli import cli, options
 from floorloc.cli.options import FILE, FOLDER, POSITIVE, FiniteRange, filter_options
+from floorloc.cli.view import foxglove_options, link_options, live_outputs, mcap_option, view_options
 from floorloc.config import load_config
 from floorloc.floor import Floor
 from floorloc.io.files import check_output_dir, check_output_file
@@ -187,7 +188,11 @@ def record(config, port, config_option, calibration_path, out, max_frames):
 @options.latency("How long the readings lag [s]; overrides [filter].")
 @click.option("--out", type=FILE, help="Also append the poses to this TUM file.")
 @options.max_frames("poses")
-def live(config, port, config_option, calibration_path, method, particles, seed, latency, out, max_frames):
+@view_options()
+@mcap_option()
+@foxglove_options
+@link_options
+def live(config, port, config_option, calibration_path, method, particles, seed, latency, out, max_frames, **view):
     """Localize the robot on the floor in CONFIG live: one JSON pose per frame on stdout, a status line on stderr.
 
     The first second is localized but not printed: it is checked first (readings that cannot carry the robot,
@@ -200,9 +205,9 @@ def live(config, port, config_option, calibration_path, method, particles, seed,
     config = _bench_config(config, config_option, "live")
     cfg = load_config(config)
     check_output_file(out, "--out", inputs=(config, calibration_path))
+    check_output_file(view["mcap"], "--mcap", inputs=(config, calibration_path, out))
     cal = _calibration(calibration_path, cfg)
     fl = Floor(cfg)
-    _ = fl.field  # build or load the influence field before the first frame arrives
     err = Console(stderr=True)
 
     def emit(pose):
@@ -220,20 +225,24 @@ def live(config, port, config_option, calibration_path, method, particles, seed,
         )
 
     opts = filter_options(particles=particles, latency=latency)
-    with _reader(port) as reader:
-        summary = run_live(
-            reader,
-            fl,
-            cal,
-            emit,
-            method=method,
-            options=opts,
-            seed=seed,
-            tum_path=out,
-            status=status,
-            max_frames=max_frames,
-        )
-        stats = reader.stats
+    with live_outputs(fl, view) as hooks:  # --view, --mcap, --foxglove, --controls, --publish: before the field
+        _ = fl.field  # build or load the influence field before the first frame arrives
+        with _reader(port) as reader:
+            summary = run_live(
+                reader,
+                fl,
+                cal,
+                emit,
+                method=method,
+                options=opts,
+                seed=seed,
+                tum_path=out,
+                status=status,
+                max_frames=max_frames,
+                observer=hooks.observer,
+                controls=hooks.controls,
+            )
+            stats = reader.stats
     click.echo(
         ("\n" if err.is_terminal else "") + f"live: {summary['poses']} poses; the reader saw " + stats.summary(),
         err=True,
