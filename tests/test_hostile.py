@@ -535,8 +535,16 @@ INPUT_CASES = {
         "N must be at most 1,000,000",
     ),
     "design: a candidate off the floor": (
-        lambda t, r: ["design", SIM, "--sensors", "4", "--candidates", _text(t / "c.txt", "0.5, 0.5\n1.5 0.2\n"),
-                      "--out", t / "layout.toml"],  # fmt: skip
+        lambda t, r: [
+            "design",
+            SIM,
+            "--sensors",
+            "4",
+            "--candidates",
+            _text(t / "c.txt", "0.5, 0.5\n1.5 0.2\n"),
+            "--out",
+            t / "layout.toml",
+        ],  # fmt: skip
         1,
         "c.txt:2: (1.5, 0.2) is off the floor [0, 1.2] x [0, 1.2]",
     ),
@@ -551,8 +559,14 @@ INPUT_CASES = {
         "s.toml: sedes: unknown key (expected one of configs, trajectories,",
     ),
     "sweep: an unreachable scheduler": (
-        lambda t, r: ["sweep", _text(t / "s.toml", "seeds = 1\n"), "--out", t / "sweep", "--scheduler",
-                      "tcp://127.0.0.1:9"],  # fmt: skip
+        lambda t, r: [
+            "sweep",
+            _text(t / "s.toml", "seeds = 1\n"),
+            "--out",
+            t / "sweep",
+            "--scheduler",
+            "tcp://127.0.0.1:9",
+        ],  # fmt: skip
         1,
         "--scheduler tcp://127.0.0.1:9: ",
     ),

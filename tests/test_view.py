@@ -144,4 +144,3 @@ def test_a_replay_gives_the_offline_poses_and_a_seek_the_same_ones(floor, run):
     assert np.allclose(poses[:21], offline.poses[:21], atol=1e-12)
     assert np.allclose(poses[21:], offline.poses[10:], atol=1e-12)  # the pipeline again from the start
     assert np.array_equal(steps[5][3], run.truth[5])
-
