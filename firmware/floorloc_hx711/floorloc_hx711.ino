@@ -20,8 +20,13 @@
 // One HX711 board per channel, each on its own pin pair: channel i (from 0) is DOUT_PINS[i], SCK_PINS[i].
 // N is the length of these lists (1 to 16).
 // Avoid pins 0 and 1 (the USB serial port).
+#if defined(FLOORLOC_DOUT_PINS) && defined(FLOORLOC_SCK_PINS)  // firmware/Makefile's CHANNELS=N sets these
+const uint8_t DOUT_PINS[] = {FLOORLOC_DOUT_PINS};
+const uint8_t SCK_PINS[] = {FLOORLOC_SCK_PINS};
+#else
 const uint8_t DOUT_PINS[] = {2, 4, 6, 8};  // HX711 DT (data out)
 const uint8_t SCK_PINS[] = {3, 5, 7, 9};   // HX711 SCK (clock)
+#endif
 
 // The conversion rate is hardware: each HX711 board's RATE pin (chip pin 15) selects 80 SPS when high
 // and 10 SPS when low, and many boards tie it low.  The firmware can neither set nor read it; this
