@@ -109,7 +109,7 @@ size: $(ELF)
 # ---------------------------------------------------------------- test harnesses (firmware/test/)
 HOST_CXX ?= g++
 SIMAVR_CFLAGS ?= -I/usr/include/simavr
-SIMAVR_LIBS ?= -lsimavr -lelf
+SIMAVR_LIBS ?= -lsimavr
 
 host-test: $(BUILD)/host_sketch
 $(BUILD)/host_sketch: test/host_sketch.cpp test/Arduino.h $(SKETCH)

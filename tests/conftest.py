@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import importlib
 import os
+import shutil
 import tempfile
 from pathlib import Path
 
@@ -33,6 +34,17 @@ def require(module: str, why: str):
         if os.environ.get("CI") == "true":
             pytest.fail(f"{module} is required in CI: {why}", pytrace=False)
         pytest.skip(f"{module} not installed: {why}", allow_module_level=True)
+
+
+def require_tools(why: str, *tools: str) -> None:
+    """Skip with a visible reason unless every tool is there: a command on PATH, or (with a '/') a file;
+    under CI=true a missing one fails."""
+    missing = [t for t in tools if not (Path(t).exists() if "/" in t else shutil.which(t))]
+    if not missing:
+        return
+    if os.environ.get("CI") == "true":
+        pytest.fail(f"{', '.join(missing)} required in CI: {why}", pytrace=False)
+    pytest.skip(f"{', '.join(missing)} not installed: {why}", allow_module_level=True)
 
 
 FAKEBOARD_DIRS = "floorloc-fakeboard-"  # floorloc.bench.fakeboard.DIR_PREFIX: <prefix><pid>-<random>

@@ -403,9 +403,25 @@ static int command(const char *text, int *running) {
   if (strcmp(text, "go") == 0) {
     *running = 1;
   } else if (strcmp(text, "reset") == 0) {
+    /* simavr's reset clears the I/O registers and every cycle timer: the chips' clocks go on as they were.
+     * SCK floats low while the pins are inputs; a read cut off by the reset is abandoned (the chip keeps
+     * its conversion, DOUT low, or the one that completed meanwhile). */
     avr_reset(avr);
-    for (int i = 0; i < MAX_CHIPS; i++) /* the reset cleared the port registers: the chips still drive DOUT */
-      if (chips[i].used) set_dout(&chips[i], chips[i].ready ? (int)((chips[i].pulses == 0) ? 0 : 1) : 1);
+    for (int i = 0; i < MAX_CHIPS; i++) {
+      chip_t *c = &chips[i];
+      if (!c->used) continue;
+      c->sck_high = 0;
+      if (c->pulses > 0 && c->pulses < 25) {
+        c->ready = 1;
+        if (c->pending) c->data = c->next_data;
+      }
+      c->pending = 0;
+      c->pulses = 0;
+      schedule_conversion(c);
+      int level = c->ready && !c->powered_down ? 0 : 1;
+      set_dout(c, !level); /* raised twice: simavr passes on only a change, and the PIN register was cleared */
+      set_dout(c, level);
+    }
   } else if (strcmp(text, "stats") == 0) {
     print_stats();
   } else if (strcmp(text, "quit") == 0) {
