@@ -34,12 +34,9 @@ FLASH_MAX, RAM_MAX = 32256, 2048
 require_tools(INSTALL, "make", "cc", "g++", "avr-gcc", "avr-g++", "avr-objcopy", "avr-size", CORE, SIMAVR)
 
 # Four chips on the sketch's pins, each on its own clock; chip 2 saturated; chip 3 stops at 1 s.
-CHIPS = """
-chip 0 dout 2 sck 3 sps 80 phase 3
-chip 1 dout 4 sck 5 sps 84.5 phase 7
-chip 2 dout 6 sck 7 sps 88 phase 1
-chip 3 dout 8 sck 9 sps 91.7 phase 11
-"""
+SPS = np.array([80, 84.5, 88, 91.7])
+PHASE_MS = np.array([3, 7, 1, 11])
+CHIPS = "".join(f"chip {c} dout {2 + 2 * c} sck {3 + 2 * c} sps {SPS[c]} phase {PHASE_MS[c]}\n" for c in range(4))
 LEVELS = {0: (100000, 50), 1: (-200000, 50), 2: (9000000, 0), 3: (-70000, 20)}  # (counts, noise)
 STOP_AT = 1.0  # [s] board time when chip 3 stops
 
@@ -129,6 +126,13 @@ def reader(uno):
         yield r
 
 
+def since_conversion(sample_ms, sps, phase_ms):
+    """(..., N) ms from each chip's nearest conversion end (phase + k / sps, its own clock) to its sample time:
+    the read's delay, less millis()' lag (an AVR's millis() steps by 1 or 2 every 1.024 ms)."""
+    period = 1000.0 / sps
+    return (sample_ms - phase_ms + period / 2) % period - period / 2
+
+
 def read(reader, n):
     out = []
     for _ in range(n):
@@ -153,7 +157,7 @@ def test_firmware_builds_for_the_uno_within_its_limits(built, tmp_path):
 
 def test_firmware_streams_frames_on_the_emulated_uno(uno, reader):
     frames = read(reader, 60)  # 3 s on the board's clock
-    assert reader.boot == BootMsg(1, N, 80) and reader.n_channels == N
+    assert reader.boot == BootMsg(2, N, 80) and reader.n_channels == N
     assert [f.seq for f in frames] == list(range(60))
     s = reader.stats
     assert (s.corrupted, s.dropped, s.resets, s.garbage_bytes, s.duplicates) == (0, 0, 0, 0, 0)
@@ -174,6 +178,15 @@ def test_firmware_streams_frames_on_the_emulated_uno(uno, reader):
     assert len(set(counts[:, 0])) > 10  # live values, not one repeated
     after = counts[ms > stop_ms + 50, 3]
     assert np.all(after == after[0])  # a stopped chip repeats its last value, stale
+    # Protocol 2: each channel's sample time (ms - age) is when the firmware read that chip's conversion,
+    # within 2 ms of the conversion's end on the chip's own clock; a stopped chip's age grows.
+    assert all(f.ages is not None for f in frames) and reader.stats.bad_ages == 0
+    running = np.array([f.sample_ms for f in frames[1:] if f.board_ms < stop_ms])
+    delay = since_conversion(running, SPS, PHASE_MS)
+    assert np.all(np.abs(delay) <= 2.5), (delay.min(axis=0), delay.max(axis=0))
+    assert np.all(np.array([f.ages[:3] for f in frames]) <= 50)  # fresh: newer than the previous frame
+    stopped = np.array([f.ages[3] for f in frames if f.board_ms > stop_ms + 50])
+    assert np.all(np.diff(stopped) >= 49) and stopped[-1] > 1900
     # The channel-timeout error, once, half a second after chip 3's last conversion.
     assert [text for _, text in reader.board_errors] == ["channel 3 timeout"]
     at = reader.board_errors[0][0]
@@ -190,7 +203,7 @@ def test_firmware_streams_frames_on_the_emulated_uno(uno, reader):
 @pytest.mark.parametrize("uno", [script(stop=False)], indirect=True)
 def test_firmware_commands_and_reset_on_the_emulated_uno(uno, reader):
     read(reader, 5)
-    assert reader.identify() == IdentMsg("floorloc-hx711", 1, N, 80)
+    assert reader.identify() == IdentMsg("floorloc-hx711", 2, N, 80)
     offsets = reader.tare()
     assert offsets.shape == (N,) and offsets.dtype == np.int64
     for c, (level, noise) in LEVELS.items():
@@ -226,7 +239,7 @@ def test_firmware_commands_and_reset_on_the_emulated_uno(uno, reader):
     assert frames[i].seq == 0 and abs(frames[i].board_ms - 50) <= 1
     assert [f.seq for f in frames[i:]] == list(range(len(frames) - i))
     s = reader.stats
-    assert s.resets == 1 and s.dropped == 0 and s.corrupted == 0 and reader.boot == BootMsg(1, N, 80)
+    assert s.resets == 1 and s.dropped == 0 and s.corrupted == 0 and reader.boot == BootMsg(2, N, 80)
     _, chips = uno.stats()
     assert all(v[2:] == (0, 0, 0) for v in chips.values())  # across the reset too: no power-down, no bad read
 
@@ -249,11 +262,12 @@ def host_run(built, *args: str) -> tuple[FrameDecoder, dict[int, dict[str, float
 def test_firmware_logic_on_the_host_with_mocked_arduino_calls(built):
     """test/host_sketch.cpp: chip c's k-th conversion is BASE[c] + (k % 5) * STEP[c]; chip 3 stops at 500 ms."""
     base, step = [100000, -200000, 8388607, -5000], [3, -2, 0, 1]
+    sps, phase_ms = np.array([80, 84, 88, 92]), np.array([3, 7, 1, 11])
     decoder, chips = host_run(
         built, "3020", "--stop", "3@500", "--cmd", "300:ID", "--cmd", "400:TARE", "--cmd", "2000:X"
     )
     frames = list(decoder.frames)
-    assert decoder.boot == BootMsg(1, N, 80) and decoder.ident == IdentMsg("floorloc-hx711", 1, N, 80)
+    assert decoder.boot == BootMsg(2, N, 80) and decoder.ident == IdentMsg("floorloc-hx711", 2, N, 80)
     assert [f.seq for f in frames] == list(range(60)) and [f.board_ms for f in frames] == [
         50 * (k + 1) for k in range(60)
     ]
@@ -263,6 +277,11 @@ def test_firmware_logic_on_the_host_with_mocked_arduino_calls(built):
         assert set(counts[:, c]) <= {base[c] + k * step[c] for k in range(5)}, c  # exact bits, sign-extended
     assert counts.min() > COUNT_MIN and np.all(counts[:, 2] == COUNT_MAX)
     assert all(f.fresh[:3].all() for f in frames) and not any(f.fresh[3] for f in frames if f.board_ms > 520)
+    sample = np.array([f.sample_ms for f in frames])[:, :3]
+    delay = since_conversion(sample, sps[:3], phase_ms[:3])
+    assert np.all((delay >= -1) & (delay <= 1))  # read within a ms of its end (the mock's millis() floors)
+    last_conversion = phase_ms[3] + np.floor((500 - phase_ms[3]) * sps[3] / 1000) * 1000 / sps[3]
+    assert decoder.stats.bad_ages == 0 and 0 <= frames[-1].ages[3] - (3000 - last_conversion) <= 1.5
     tare = [m for m in decoder.replies if isinstance(m, TareMsg)]
     assert len(tare) == 1
     # TARE at 400 ms: channel 3 stopped at 500 ms, so its mean is over its conversions until then.

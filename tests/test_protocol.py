@@ -150,7 +150,7 @@ GOOD = encode_frame(1207, 60412, 0xF, [84211, -1932, 77012, 80113])
 @pytest.mark.parametrize(
     "line, reason",
     [
-        (b"$F,1," + b"1" * 200 + b"*0000\r\n", "too long"),
+        (b"$F,1," + b"1" * MAX_LINE + b"*0000\r\n", "too long"),
         (GOOD[1:], "missing '$'"),
         (b"", "missing '$'"),
         (b"xx" + GOOD, "missing '$'"),

@@ -309,7 +309,7 @@ def test_identify_tare_and_commands(board, reader):
     board.start()
     read(reader, 5)
     ident = reader.identify()
-    assert (ident.name, ident.version, ident.n_channels, ident.sps) == ("floorloc-fake", 1, N, 80)
+    assert (ident.name, ident.version, ident.n_channels, ident.sps) == ("floorloc-fake", 2, N, 80)
     offsets = reader.tare()
     # The mean of ~20 fresh conversions: offset + gain × load to well within 6 standard errors.
     assert offsets.shape == (N,) and offsets.dtype == np.int64
@@ -372,7 +372,10 @@ def test_run_source_and_stop():
     assert [f.seq for f in got] == list(range(10))
     counts = np.array([f.counts for f in got[1:]], dtype=float)
     newtons = (counts - board.offsets) / board.gains
-    assert np.allclose(newtons, readings[np.minimum(np.arange(1, 10), 4)], atol=1e-3)
+    # Each conversion reads the run at the middle of its period, which the frame's ages (protocol 2) place.
+    middle = np.array([f.sample_ms for f in got[1:]]) / 1000.0 - 0.5 / board.model.rates
+    near = [readings[np.clip(np.searchsorted(t, middle + d, side="right") - 1, 0, 4), [0, 1]] for d in (-1e-3, 1e-3)]
+    assert np.all((np.abs(newtons - near[0]) < 1e-3) | (np.abs(newtons - near[1]) < 1e-3))  # ages are whole ms
     assert list(board.calibration()["sensors"]) == ["a", "b"]
 
 

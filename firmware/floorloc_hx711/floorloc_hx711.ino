@@ -1,11 +1,12 @@
 // floorloc_hx711.ino - N HX711 load-cell amplifiers on an Arduino Uno, streamed to the host in the
-// floorloc line protocol, version 1 (docs/protocol.md).  No libraries: the HX711's two-wire protocol is
+// floorloc line protocol, version 2 (docs/protocol.md).  No libraries: the HX711's two-wire protocol is
 // bit-banged below.
 //
 // Board -> host, 115200 baud 8N1, one line each:
-//   $B,1,N,SPS*CRC          once at boot
-//   $F,seq,ms,fresh,c0,...,cN-1*CRC   every FRAME_PERIOD_MS: each channel's latest conversion
-//   $I,floorloc-hx711,1,N,SPS*CRC   answer to ID
+//   $B,2,N,SPS*CRC          once at boot
+//   $G,seq,ms,fresh,c0,...,cN-1,a0,...,aN-1*CRC   every FRAME_PERIOD_MS: each channel's latest conversion,
+//                           then each one's age: ms since it was read (at most 65535)
+//   $I,floorloc-hx711,2,N,SPS*CRC   answer to ID
 //   $A,START*CRC / $A,STOP*CRC / $A,TARE*CRC
 //   $T,o0,...,oN-1*CRC      answer to TARE, after TARE_WINDOW_MS
 //   $E,text*CRC             an error
@@ -33,7 +34,7 @@ const uint8_t SCK_PINS[] = {3, 5, 7, 9};   // HX711 SCK (clock)
 // constant is only reported in the B and I lines and must match the wiring (firmware/README.md).
 const uint16_t HX711_SPS = 80;
 
-const unsigned long FRAME_PERIOD_MS = 50;      // one F line per period (20 Hz); needs 80 SPS to be fresh
+const unsigned long FRAME_PERIOD_MS = 50;      // one frame (G line) per period (20 Hz); needs 80 SPS to be fresh
 const unsigned long TARE_WINDOW_MS = 1000;     // TARE averages this long
 const unsigned long CHANNEL_TIMEOUT_MS = 500;  // no conversion this long: E,channel i timeout
 const unsigned long BAUD_RATE = 115200;
@@ -43,9 +44,10 @@ const uint8_t N_CHANNELS = sizeof(DOUT_PINS) / sizeof(DOUT_PINS[0]);
 static_assert(sizeof(SCK_PINS) == sizeof(DOUT_PINS), "one SCK pin per DOUT pin");
 static_assert(N_CHANNELS >= 1 && N_CHANNELS <= 16, "the protocol carries 1 to 16 channels");
 
-const uint8_t PROTOCOL_VERSION = 1;
+const uint8_t PROTOCOL_VERSION = 2;
 const char BOARD_NAME[] = "floorloc-hx711";
-const uint8_t MAX_BODY = 192;     // '$' + body + '*' + 4 hex digits + "\r\n" <= 200 bytes
+const uint16_t MAX_BODY = 291;    // '$' + body + '*' + 4 hex digits + "\r\n" <= 300 bytes (16 channels: 277)
+const unsigned long AGE_MAX = 65535;  // a G line's largest age [ms]
 const uint8_t COMMAND_MAX = 64;   // longest command line accepted
 const uint8_t ECHO_MAX = 24;      // characters of an unknown command echoed back
 const char HEX_DIGITS[] = "0123456789ABCDEF";
@@ -66,16 +68,16 @@ int32_t tareSum[N_CHANNELS];               // at most 255 samples of 2^23: fits 
 uint8_t tareCount[N_CHANNELS];
 
 char body[MAX_BODY + 1];                   // the line being built, between '$' and '*'
-uint8_t bodyLength;
+uint16_t bodyLength;
 
 char command[COMMAND_MAX + 1];
 uint8_t commandLength = 0;
 bool commandTooLong = false;
 
 // ---------------------------------------------------------------- CRC-16/CCITT-FALSE
-uint16_t crc16(const char *data, uint8_t length) {
+uint16_t crc16(const char *data, uint16_t length) {
   uint16_t crc = 0xFFFF;
-  for (uint8_t i = 0; i < length; i++) {
+  for (uint16_t i = 0; i < length; i++) {
     crc ^= (uint16_t)(uint8_t)data[i] << 8;
     for (uint8_t bit = 0; bit < 8; bit++) {
       crc = (crc & 0x8000) ? (uint16_t)((crc << 1) ^ 0x1021) : (uint16_t)(crc << 1);
@@ -206,11 +208,15 @@ void sendFrame(unsigned long now) {
   for (uint8_t ch = 0; ch < N_CHANNELS; ch++) {
     if (fresh[ch]) mask |= (uint16_t)1 << ch;
   }
-  startBody('F');
+  startBody('G');  // version 2: a frame with ages (version 1 sent F, without them)
   fieldUnsigned(seq);
   fieldUnsigned(now);
   fieldHex(mask);
   for (uint8_t ch = 0; ch < N_CHANNELS; ch++) fieldSigned(latest[ch]);
+  for (uint8_t ch = 0; ch < N_CHANNELS; ch++) {  // version 2: when each value was read, as its age [ms]
+    unsigned long age = now - lastConversionMs[ch];
+    fieldUnsigned(age < AGE_MAX ? age : AGE_MAX);
+  }
   sendBody();
   seq++;  // uint32_t: wraps at 2^32
 }

@@ -16,6 +16,8 @@ a ``Status`` flag set) and in total (``ReaderStats``):
   same count in ``stuck_frames`` fresh frames in a row; a live load cell's noise is hundreds of counts,
   so even two equal conversions are rare);
 - duplicated frames (the same seq and ms again): counted and discarded;
+- version 2 frames (``G`` lines) whose ages contradict their fresh bits (a fresh channel older than the time
+  since the previous frame): counted in ``bad_ages``, the frame kept without its ages;
 - what its caller saw of the port: a gap (``mark(Status.GAP)``, carried by the next frame) and a line cut
   off when the port was lost (``cut_off``).
 
@@ -78,7 +80,8 @@ class Frame:
     the board's frame number and millis() (both wrap at 2**32); counts (N,) int64: raw signed 24-bit
     HX711 counts; fresh (N,) bool: a new conversion since the previous frame; status: ``Status`` flags;
     saturated, stuck (N,) bool; dropped: frames missing just before it; skipped: frames the reader
-    skipped just before it (``latest``).  The arrays are read-only.
+    skipped just before it (``latest``); ages (N,) int64 [ms] (version 2 boards, else None): how long before
+    board_ms each channel's value was read (``sample_ms``).  The arrays are read-only.
     """
 
     host_time: float
@@ -91,10 +94,20 @@ class Frame:
     stuck: np.ndarray
     dropped: int = 0
     skipped: int = 0
+    ages: np.ndarray | None = None
 
     @property
     def n_channels(self) -> int:
         return len(self.counts)
+
+    @property
+    def sample_ms(self) -> np.ndarray | None:
+        """(N,) int64: the board's millis() when each channel's value was read (a conversion is the load
+        averaged over the 1/sps before it ended, and the board reads it within about 1 ms of its end);
+        wraps at 2**32 as board_ms; None from a version 1 board."""
+        if self.ages is None:
+            return None
+        return (self.board_ms - self.ages) % WRAP
 
 
 @dataclass
@@ -107,7 +120,8 @@ class ReaderStats:
     saturated, stuck; stuck_events: times a channel became stuck; resets: board restarts; reconnects:
     times a lost port was re-opened; garbage_bytes: bytes outside any message; skipped: good frames
     ``latest`` passed over to keep up; backlog: good frames that were already waiting on the port when
-    ``skip_backlog`` was called, dropped (not ``skipped``: no consumer fell behind); board_errors: ``E`` lines.
+    ``skip_backlog`` was called, dropped (not ``skipped``: no consumer fell behind); board_errors: ``E`` lines;
+    bad_ages: version 2 frames whose ages contradict their fresh bits (kept, without their ages).
     """
 
     frames: int = 0
@@ -124,6 +138,7 @@ class ReaderStats:
     skipped: int = 0
     backlog: int = 0
     board_errors: int = 0
+    bad_ages: int = 0
     corrupt_reasons: dict[str, int] = field(default_factory=dict)
 
     def copy(self) -> ReaderStats:
@@ -294,6 +309,7 @@ class FrameDecoder:
             self._corrupt("channel count changed", f"frame {msg.seq} has {n} channels, expected {self._n}")
             return
         status, dropped = self._pending, 0
+        previous_ms = None if self._last_seq is None or (msg.seq - self._last_seq) % WRAP != 1 else self._last_ms
         if self._last_seq is None:
             if self._after_boot:
                 dropped = msg.seq  # frames the board sent after its B line that we never saw
@@ -339,10 +355,36 @@ class FrameDecoder:
         s.stale_channels += stale
         s.saturated_channels += n_saturated
         s.stuck_channels += n_stuck
-        for a in (counts, fresh, saturated, stuck):
+        ages = self._ages(msg, fresh, previous_ms)
+        for a in (counts, fresh, saturated, stuck) + ((ages,) if ages is not None else ()):
             a.setflags(write=False)
-        self.frames.append(Frame(now, msg.seq, msg.ms, counts, fresh, Status(status), saturated, stuck, dropped))
+        self.frames.append(
+            Frame(now, msg.seq, msg.ms, counts, fresh, Status(status), saturated, stuck, dropped, ages=ages)
+        )
         self._pending = Status.OK
+
+    def _ages(self, msg: FrameMsg, fresh: np.ndarray, previous_ms: int | None) -> np.ndarray | None:
+        """A G line's ages, or None: a fresh channel cannot be older than the previous frame (its ms)."""
+        if msg.ages is None:
+            return None
+        ages = np.array(msg.ages, dtype=np.int64)
+        if previous_ms is not None:
+            gap = (msg.ms - previous_ms) % WRAP
+            bad = np.flatnonzero(fresh & (ages > gap))
+            if bad.size:
+                if not self.stats.bad_ages:
+                    log.warning(
+                        "%s: frame %d: channel %d is fresh but %d ms old, %d ms after the previous frame: "
+                        "ages dropped (counted in bad ages)",
+                        self.name,
+                        msg.seq,
+                        bad[0],
+                        ages[bad[0]],
+                        gap,
+                    )
+                self.stats.bad_ages += 1
+                return None
+        return ages
 
     def _warn_onsets(self, now_on: np.ndarray, before: np.ndarray, what: str) -> None:
         for c in np.flatnonzero(now_on & ~before):

@@ -1,9 +1,11 @@
-"""The board's serial line protocol (docs/protocol.md, version 1): pure encoders and a strict parser.
+"""The board's serial line protocol (docs/protocol.md, versions 1 and 2): pure encoders and a strict parser.
 
 A board line is ``$<type>,<field>,...*<crc>\\r\\n``: ASCII, at most ``MAX_LINE`` bytes with its line end, the CRC
 being CRC-16/CCITT-FALSE of the bytes between ``$`` and ``*`` as four upper-case hex digits.  ``parse_line``
 turns one such line into a small frozen message (``FrameMsg``, ``BootMsg``, ``IdentMsg``, ``AckMsg``,
 ``TareMsg``, ``ErrorMsg``) and raises nothing but ``FrameError`` for malformed bytes, whatever they are.
+A version 2 board sends its frames as ``G`` lines: an ``F`` line's fields plus each channel's age [ms], how
+long before the frame its value was converted (``FrameMsg.ages``; None for a version 1 ``F`` line).
 The encoders write exactly what the firmware writes; they raise ``ValueError`` for values the protocol
 cannot carry (a programming error, not bad input).
 """
@@ -17,10 +19,14 @@ from dataclasses import dataclass
 
 from floorloc.errors import FloorlocError
 
-#: Protocol version the board reports in its ``B`` and ``I`` lines.
-VERSION = 1
-#: Longest board line [bytes], ``$`` to ``\n`` inclusive.
-MAX_LINE = 200
+#: Protocol version the board reports in its ``B`` and ``I`` lines (what this package's boards speak).
+VERSION = 2
+#: Every version this package reads: 1 (``F`` frames), 2 (``G`` frames, with each channel's age).
+VERSIONS = (1, 2)
+#: Longest board line [bytes], ``$`` to ``\n`` inclusive (a 16-channel ``G`` line is at most 277).
+MAX_LINE = 300
+#: Largest age [ms] a ``G`` line carries: a channel silent longer says 65535 (and its fresh bit is clear).
+AGE_MAX = 65535
 #: Most channels one board may have (a 16-bit fresh mask; a full frame line stays under MAX_LINE).
 MAX_CHANNELS = 16
 #: Raw HX711 counts: a signed 24-bit value.
@@ -72,13 +78,15 @@ REASONS = (
 
 @dataclass(frozen=True)
 class FrameMsg:
-    """``F``: one frame.  seq and ms (the board's millis()) wrap at 2**32; fresh[i]: channel i delivered a
-    new conversion since the previous frame; counts[i]: its raw signed 24-bit HX711 count."""
+    """``F`` (version 1) or ``G`` (version 2): one frame.  seq and ms (the board's millis()) wrap at 2**32;
+    fresh[i]: channel i delivered a new conversion since the previous frame; counts[i]: its raw signed 24-bit
+    HX711 count; ages[i] (``G`` only, else None): ms from channel i's conversion being read to ms, 0..AGE_MAX."""
 
     seq: int
     ms: int
     fresh: tuple[bool, ...]
     counts: tuple[int, ...]
+    ages: tuple[int, ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -151,13 +159,23 @@ def fresh_mask(fresh: Sequence[bool]) -> int:
     return sum(1 << i for i, f in enumerate(fresh) if f)
 
 
-def encode_frame(seq: int, ms: int, fresh_mask: int, counts: Sequence[int]) -> bytes:
-    """An ``F`` line.  seq, ms in [0, 2**32); fresh_mask in [0, 2**N); counts (N,) signed 24-bit, 1 <= N <= 16."""
+def encode_frame(
+    seq: int, ms: int, fresh_mask: int, counts: Sequence[int], ages: Sequence[int] | None = None
+) -> bytes:
+    """An ``F`` line, or with ``ages`` a ``G`` line (version 2).  seq, ms in [0, 2**32); fresh_mask in [0, 2**N);
+    counts (N,) signed 24-bit, 1 <= N <= 16; ages (N,) [ms] integers in [0, AGE_MAX]."""
     n = _check_channels(counts)
     _check_uint("seq", seq, WRAP)
     _check_uint("ms", ms, WRAP)
     _check_uint("fresh_mask", fresh_mask, 1 << n)
-    return encode_line(f"F,{int(seq)},{int(ms)},{int(fresh_mask):X}," + ",".join(_counts(counts)))
+    head = f"{int(seq)},{int(ms)},{int(fresh_mask):X}," + ",".join(_counts(counts))
+    if ages is None:
+        return encode_line("F," + head)
+    if len(ages) != n:
+        raise ValueError(f"ages must have one value per channel ({n}), got {len(ages)}")
+    for a in ages:
+        _check_uint("age", a, AGE_MAX + 1)
+    return encode_line("G," + head + "," + ",".join(str(int(a)) for a in ages))
 
 
 def encode_boot(version: int, n_channels: int, sps: int) -> bytes:
@@ -303,6 +321,20 @@ def _parse_frame(rest: bytes) -> FrameMsg:
     return FrameMsg(seq, ms, tuple(bool(mask >> i & 1) for i in range(n)), counts)
 
 
+def _parse_aged_frame(rest: bytes) -> FrameMsg:
+    fields = rest.split(b",")
+    n2 = len(fields) - 3
+    if n2 % 2 or not 1 <= n2 // 2 <= MAX_CHANNELS:
+        raise FrameError(
+            "bad field count",
+            f"G has {len(fields)} fields, expected seq, ms, fresh, then N counts and N ages, N in 1..{MAX_CHANNELS}",
+        )
+    n = n2 // 2
+    frame = _parse_frame(b",".join(fields[: 3 + n]))
+    ages = tuple(_uint(f, f"channel {i} age", AGE_MAX + 1) for i, f in enumerate(fields[3 + n :]))
+    return FrameMsg(frame.seq, frame.ms, frame.fresh, frame.counts, ages)
+
+
 def _parse_boot(rest: bytes) -> BootMsg:
     fields = _fields(rest, "B", 3)
     return BootMsg(_uint(fields[0], "version", WRAP), _n(fields[1]), _uint(fields[2], "sps", 1 << 16))
@@ -339,6 +371,7 @@ def _parse_error(rest: bytes) -> ErrorMsg:
 
 _PARSERS = {
     b"F": _parse_frame,
+    b"G": _parse_aged_frame,
     b"B": _parse_boot,
     b"I": _parse_ident,
     b"A": _parse_ack,

@@ -5,8 +5,10 @@
 20 kg cell, docs/references.md §4), and its own conversion rate (80-92 Hz in 80 SPS mode, 10-11 Hz in 10 SPS
 mode) and phase.  ``convert(t)`` gives a frame's content at time t: the latest conversion of each channel
 with its fresh bit; a channel that has not converted since the previous frame repeats its value with the bit
-clear (as at boot, where channels read 0 until their first conversion).  A conversion reads the load at t
-plus white noise (``noise_std`` [N]), rounded to counts and clamped to the 24-bit rails.  The load is the
+clear (as at boot, where channels read 0 until their first conversion); ``sample_times`` holds when each
+channel's latest conversion completed (what a version 2 frame's ages say).  A conversion reads the load at the
+middle of its conversion period (a run or a plain callable source; a ``Scene``, whose clock cannot go back, at
+the frame's time) plus white noise (``noise_std`` [N]), rounded to counts and clamped to the 24-bit rails.  The load is the
 source's (a simulated run, a callable ``newtons(t) -> (N,)``, a ``Scene``, or nothing) plus any masses
 placed.  ``calibration()`` returns the exact offsets and gains.
 """
@@ -23,6 +25,7 @@ from floorloc.hx711 import (
     GAIN_SPREAD,
     OFFSET_RANGE,
     SPS_RANGES,
+    completion_time,
     draw_conversions,
     latest_conversion,
     next_frame,
@@ -68,6 +71,8 @@ class BoardModel:
     ):
         self.source = source
         self._newtons, n, ids = _source(source, n_channels, loop)
+        # a run or a plain callable may be read at any time; a source with its own clock (a Scene) only forwards
+        self._any_time = source is None or not hasattr(source, "sensor_ids") or hasattr(source, "readings")
         if not 1 <= n <= MAX_CHANNELS:
             raise FloorlocError(f"a board has 1..{MAX_CHANNELS} channels (got {n})")
         if sps not in SPS_RANGES:
@@ -86,6 +91,8 @@ class BoardModel:
         self.rates, self.phases = draw_conversions(n, SPS_RANGES[self.sps], rng)
         self.counts = np.zeros(n, dtype=np.int64)  # each channel's latest value
         self._conversion = latest_conversion(0.0, self.rates, self.phases)  # each channel's latest conversion
+        #: (N,) [s]: when each channel's latest conversion completed (before its first: its last before t = 0).
+        self.sample_times = completion_time(self._conversion, self.rates, self.phases)
         self.extra = np.zeros(n)  # placed masses and loads [N]
         self.stuck: dict[int, int] = {}
         self.saturated: dict[int, int] = {}
@@ -94,7 +101,13 @@ class BoardModel:
         """The frame at time t [s]: (fresh (N,) bool, counts (N,) int64); t must not go back between calls."""
         n = self.n_channels
         fresh, self._conversion = next_frame(t, self.rates, self.phases, self._conversion)
-        load = self._newtons(t) + self.extra + white_noise(self.noise_std, n, self.rng)
+        self.sample_times = completion_time(self._conversion, self.rates, self.phases)
+        if self._any_time:  # each conversion averages the load over its period: the load at its middle
+            middles = self.sample_times - 0.5 / self.rates
+            clean = np.array([self._newtons(m)[c] for c, m in enumerate(middles)], dtype=float)
+        else:
+            clean = self._newtons(t)
+        load = clean + self.extra + white_noise(self.noise_std, n, self.rng)
         new = to_counts(load, self.gains, self.offsets)
         counts = np.where(fresh, new, self.counts)
         for c, value in self.stuck.items():

@@ -1,7 +1,8 @@
 """A simulated board on a pty: the firmware's protocol (docs/protocol.md) with faults on demand.
 
 ``FakeBoard`` plays the board on a ``Port`` (a pty behind a stable ``port`` path).  In a background thread it
-sends a ``B`` line, then one ``F`` line per frame period (its content from a ``BoardModel``), and answers
+sends a ``B`` line, then one frame line per frame period (``G`` with each channel's age, protocol version 2;
+``F`` with ``protocol=1``) (its content from a ``BoardModel``), and answers
 ``ID``, ``START``, ``STOP`` and ``TARE``.  ``close()`` (or leaving its ``with``) removes the pty and its folder.
 
 Time: the board runs ``speed`` times faster than real time (a 50 ms period at speed 25 sends a frame every
@@ -48,7 +49,9 @@ from floorloc.bench.fakeboard.scene import Scene
 from floorloc.errors import FloorlocError
 from floorloc.hx711 import FRAME_PERIOD
 from floorloc.io.protocol import (
+    AGE_MAX,
     VERSION,
+    VERSIONS,
     encode_ack,
     encode_boot,
     encode_error,
@@ -79,6 +82,7 @@ class SentFrame:
     fresh: tuple[bool, ...]
     counts: tuple[int, ...]
     fault: str | None
+    ages: tuple[int, ...] | None = None  # version 2: each channel's age [ms]
 
 
 class FakeBoard:
@@ -90,6 +94,8 @@ class FakeBoard:
     period: [s] of board time per frame.
     speed: board seconds per real second.
     name: the name in the ``I`` line.
+    protocol: the version it speaks (2: ``G`` frames with each channel's age; 1: ``F`` frames, as a version 1
+        firmware).
     history: how many SentFrame records to keep.
     on_frame: called with (t [s of board time], unix [s since the epoch]) for each frame made, before it is
         sent (a ``TruthLog``).
@@ -106,6 +112,7 @@ class FakeBoard:
         period: float = FRAME_PERIOD,
         speed: float = 1.0,
         name: str = FAKE_NAME,
+        protocol: int = VERSION,
         history: int = 100_000,
         on_frame: Callable[[float, float], None] | None = None,
         on_event: Callable[[Event, float, BaseException | None], None] | None = None,
@@ -113,6 +120,9 @@ class FakeBoard:
     ):
         if not (math.isfinite(period) and period > 0 and math.isfinite(speed) and speed > 0):
             raise FloorlocError(f"period and speed must be > 0 (got {period:g} s, {speed:g})")
+        if protocol not in VERSIONS:
+            raise FloorlocError(f"protocol must be one of {', '.join(map(str, VERSIONS))} (got {protocol})")
+        self.protocol = int(protocol)
         self.model = BoardModel(source, rng=rng, **channels)
         self.scene = source if isinstance(source, Scene) else None
         self.period, self.speed, self.name = float(period), float(speed), name
@@ -378,7 +388,7 @@ class FakeBoard:
         self._tare = None
         self.model.power_on()  # the firmware's values before the first conversion
         if send_line:
-            self._port.send(encode_boot(VERSION, self.model.n_channels, self.model.sps))
+            self._port.send(encode_boot(self.protocol, self.model.n_channels, self.model.sps))
 
     def _frame(self, step: float) -> None:
         """Make the frame at the board's current time, send it if streaming, then advance the clock."""
@@ -402,7 +412,8 @@ class FakeBoard:
         ms = int(round((t - self._boot_t) * 1000.0)) % (1 << 32)
         fresh_t, counts_t = tuple(bool(f) for f in fresh), tuple(int(c) for c in counts)
         if self._streaming:
-            line = encode_frame(self._seq, ms, fresh_mask(fresh_t), counts_t)
+            ages = self._ages(t, ms)
+            line = encode_frame(self._seq, ms, fresh_mask(fresh_t), counts_t, ages)
             fault = None
             if not self._port.plugged:
                 fault = "unplugged"
@@ -416,7 +427,8 @@ class FakeBoard:
             elif self._truncate_n:
                 self._truncate_n -= 1
                 line, fault = line[: int(self._rng.integers(1, len(line) - 2))], "truncated"
-            self.history.append(SentFrame(self._seq, ms, fresh_t, counts_t, fault))  # before a reader can see it
+            ages_t = None if ages is None else tuple(ages)
+            self.history.append(SentFrame(self._seq, ms, fresh_t, counts_t, fault, ages_t))  # before a reader sees it
             self._port.send(line)
             self._seq = (self._seq + 1) % (1 << 32)
         else:
@@ -424,6 +436,17 @@ class FakeBoard:
         self.frames_made += 1
         self._t = t + step
         self._finish_tare()
+
+    def _ages(self, t: float, ms: int) -> list[int] | None:
+        """Each channel's age [ms] at the frame made at board time t [s] with millis() ``ms`` (version 2), as the
+        firmware counts it: ms minus the millis() when the conversion was read; None for version 1."""
+        if self.protocol == 1:
+            return None
+        read_ms = np.round((self.model.sample_times - self._boot_t) * 1000.0)
+        ages = np.clip(ms - read_ms, 0, AGE_MAX).astype(np.int64)
+        for c in (*self.model.stuck, *self.model.saturated):  # forced fresh: their value is this frame's
+            ages[c] = 0
+        return ages.tolist()
 
     def _corrupted(self, line: bytes) -> bytes:
         """One byte between the ``$`` and the line end replaced by another that is not ``$`` or ``\\n``."""
@@ -458,7 +481,7 @@ class FakeBoard:
             return
         n, sps = self.model.n_channels, self.model.sps
         if text == "ID":
-            self._port.send(encode_ident(self.name, VERSION, n, sps))
+            self._port.send(encode_ident(self.name, self.protocol, n, sps))
         elif text in ("START", "STOP"):
             self._streaming = text == "START"
             self._port.send(encode_ack(text))
