@@ -159,9 +159,7 @@ def fresh_mask(fresh: Sequence[bool]) -> int:
     return sum(1 << i for i, f in enumerate(fresh) if f)
 
 
-def encode_frame(
-    seq: int, ms: int, fresh_mask: int, counts: Sequence[int], ages: Sequence[int] | None = None
-) -> bytes:
+def encode_frame(seq: int, ms: int, fresh_mask: int, counts: Sequence[int], ages: Sequence[int] | None = None) -> bytes:
     """An ``F`` line, or with ``ages`` a ``G`` line (version 2).  seq, ms in [0, 2**32); fresh_mask in [0, 2**N);
     counts (N,) signed 24-bit, 1 <= N <= 16; ages (N,) [ms] integers in [0, AGE_MAX]."""
     n = _check_channels(counts)

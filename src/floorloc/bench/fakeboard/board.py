@@ -8,8 +8,8 @@ with its fresh bit; a channel that has not converted since the previous frame re
 clear (as at boot, where channels read 0 until their first conversion); ``sample_times`` holds when each
 channel's latest conversion completed (what a version 2 frame's ages say).  A conversion reads the load at the
 middle of its conversion period (a run or a plain callable source; a ``Scene``, whose clock cannot go back, at
-the frame's time) plus white noise (``noise_std`` [N]), rounded to counts and clamped to the 24-bit rails.  The load is the
-source's (a simulated run, a callable ``newtons(t) -> (N,)``, a ``Scene``, or nothing) plus any masses
+the frame's time) plus white noise (``noise_std`` [N]), rounded to counts and clamped to the 24-bit rails.
+The load is the source's (a simulated run, a callable ``newtons(t) -> (N,)``, a ``Scene``, or nothing) plus any masses
 placed.  ``calibration()`` returns the exact offsets and gains.
 """
 
