@@ -139,12 +139,26 @@ def hx711_frames(
     model: HX711Model,
     rng: np.random.Generator,
 ) -> np.ndarray:
-    """Frames read from unsynchronized HX711 channels, in newtons quantized to counts.
+    """Frames read from unsynchronized HX711 channels, in newtons quantized to counts: ``hx711_timed_frames``'s
+    values, without their sample times (the same draws)."""
+    return hx711_timed_frames(t, clean, noise_std, model, rng)[0]
+
+
+def hx711_timed_frames(
+    t: np.ndarray,
+    clean: Callable[[np.ndarray, int], np.ndarray],
+    noise_std: np.ndarray,
+    model: HX711Model,
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Frames read from unsynchronized HX711 channels, in newtons quantized to counts, and when each value
+    was converted.
 
     t: (T,) [s] frame times.
     clean: (times (N,) [s], channel) -> (N,) [N], the true load on that channel at those times.
     noise_std: (S,) [N] white noise per conversion.
-    -> (T, S) [N].
+    -> (values (T, S) [N], sample times (T, S) [s]: the end of each value's conversion, what a version 2
+    board's ages give (docs/protocol.md); the value averages the load over the 1/f before it).
 
     A frame reports each channel's latest conversion at or before its time, so at 10 SPS about half the frames
     repeat a stale one.  A sigma-delta conversion averages the load over its period; we take the load at the
@@ -157,6 +171,7 @@ def hx711_frames(
     rates, phases = draw_conversions(n_channels, model.sps_range, rng)
     cpn = model.counts_per_newton
     out = np.empty((len(t), n_channels))
+    times = np.empty((len(t), n_channels))
     for c in range(n_channels):
         f = rates[c]
         conversions, which = np.unique(latest_conversion(t, f, phases[c]), return_inverse=True)
@@ -171,7 +186,8 @@ def hx711_frames(
         value = load + drift + white + _creep(done, load, model)
         value[spike] = misread
         out[:, c] = (np.round(value * cpn) / cpn)[which]
-    return out
+        times[:, c] = done[which]
+    return out, times
 
 
 def _creep(times: np.ndarray, load: np.ndarray, model: HX711Model) -> np.ndarray:

@@ -222,14 +222,18 @@ class FrameLog:
 
     A new file gets the header; an existing one is appended to if its header is the same, refused
     otherwise (two layouts in one file would be unreadable).  Columns: t [s since the epoch], each
-    sensor [N], then ``recording_columns``.  t comes from ``BoardClock``.
+    sensor [N], then ``recording_columns``, then with ``sample_times`` (a version 2 board) each sensor's sample
+    time ``t_<id>`` [s, t's clock] (docs/formats.md).  t comes from ``BoardClock``.
     """
 
-    def __init__(self, path: str | Path, sensor_ids):
+    def __init__(self, path: str | Path, sensor_ids, sample_times: bool = False):
         from floorloc.io.files import open_append
+        from floorloc.io.recordings import SAMPLE_PREFIX
 
         self.path = Path(path)
-        self.header = ",".join(("t", *sensor_ids, *recording_columns(sensor_ids)))
+        self.sample_times = sample_times
+        times = tuple(f"{SAMPLE_PREFIX}{sid}" for sid in sensor_ids) if sample_times else ()
+        self.header = ",".join(("t", *sensor_ids, *recording_columns(sensor_ids), *times))
         self.path.parent.mkdir(parents=True, exist_ok=True)
         existing = self.path.is_file() and self.path.stat().st_size > 0
         cut = False
@@ -245,7 +249,9 @@ class FrameLog:
         self._log.write("\n" if cut else "" if existing else self.header + "\n")
         self.lines = 0
 
-    def append(self, t: float, newtons: np.ndarray, frame, raw: np.ndarray) -> None:
+    def append(self, t: float, newtons: np.ndarray, frame, raw: np.ndarray, ages: np.ndarray | None = None) -> None:
+        """ages (S,) [ms]: each sensor's age in the frame (written as t - age when the log has sample times; a
+        frame without them, its ages dropped as contradictory, gets its own t)."""
         fields = [
             repr(float(t)),
             *(repr(float(v)) for v in newtons),
@@ -254,6 +260,9 @@ class FrameLog:
             str(int(frame.status)),
             *(str(int(c)) for c in raw),
         ]
+        if self.sample_times:
+            ages = np.zeros(len(raw)) if ages is None else np.asarray(ages, dtype=float)
+            fields += [repr(float(t) - a / 1000.0) for a in ages]
         self._log.write(",".join(fields) + "\n")
         self.lines += 1
 
@@ -291,7 +300,7 @@ def record(
         raise FloorlocError(f"the board sent no frame within {first_timeout:g} s")
     calibration.check_channels(first.n_channels)
     path = Path(out_dir) / FRAMES_FILE
-    log_file = FrameLog(path, floor.sensor_ids)
+    log_file = FrameLog(path, floor.sensor_ids, sample_times=first.ages is not None)
     clock = BoardClock()
     kept, interrupted = 0, False
     first_second: list[np.ndarray] | None = []
@@ -305,7 +314,8 @@ def record(
                 )
             newtons = calibration.to_newtons(frame.counts)
             t, _ = clock.update(frame)
-            log_file.append(t, newtons, frame, np.asarray(frame.counts)[calibration.channels])
+            ages = None if frame.ages is None else frame.ages[calibration.channels]
+            log_file.append(t, newtons, frame, np.asarray(frame.counts)[calibration.channels], ages)
             kept += 1
             if first_second is not None:
                 first_second.append(newtons)

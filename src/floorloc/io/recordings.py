@@ -3,7 +3,9 @@
 ``frames.csv``
     Header ``t,<sensor ids in config order>[,<extra columns>]``, one row per frame: t [s], then each
     sensor's reading [N for load cells, Pa for stress sensors], then any extra columns the recorder adds
-    (raw counts, a frame status: numbers, named by the reader's ``extra_columns``).
+    (raw counts, a frame status: numbers, named by the reader's ``extra_columns``).  Optionally every
+    sensor's *sample time* ``t_<id>`` [s, the clock of t]: when that sensor's value was converted (an HX711's
+    conversion end; ``SAMPLE_PREFIX``), each at or before its frame's t; all sensors' or none.
 ``groundtruth.tum`` and estimates
     The TUM trajectory format that evo and the TUM RGB-D tools read: ``timestamp tx ty tz qx qy qz qw``
     separated by spaces, ``#`` comment lines allowed.  A planar pose (x, y, θ) is written with
@@ -58,6 +60,12 @@ CONTROLS_HEADER = ("t", "v", "omega")
 WAYPOINTS_HEADER = ("x", "y")
 #: Largest | |q| - 1 | read_tum takes silently; evo and the TUM tools write unit quaternions to ~1e-9.
 QUATERNION_NORM_TOL = 1e-3
+#: A sensor's sample-time column is this prefix + its id.
+SAMPLE_PREFIX = "t_"
+#: Earliest a sample time may be before its frame [s]: an HX711 age is at most 65.535 s (docs/protocol.md).
+MAX_SAMPLE_AGE = 65.536
+#: Latest a sample time may be after its frame [s]: the rounding of times written to the µs.
+SAMPLE_SLACK = 1e-6
 #: Largest |x|, |y| [m] a trajectory may hold: a kilometre is beyond any hall; 1e308 would overflow the errors.
 MAX_POSITION = 1e3
 
@@ -65,12 +73,14 @@ MAX_POSITION = 1e3
 @dataclass(frozen=True)
 class Frames:
     """Sensor frames.  t (T,) [s]; readings (T, S) [N or Pa] in the order of ``sensor_ids``;
-    extra: each extra column present in the file, name -> (T,)."""
+    extra: each extra column present in the file, name -> (T,); sample_times (T, S) [s, t's clock]: when
+    each sensor's value was converted, or None (a recording without ``t_<id>`` columns)."""
 
     t: np.ndarray
     readings: np.ndarray
     sensor_ids: tuple[str, ...]
     extra: dict[str, np.ndarray] = field(default_factory=dict)
+    sample_times: np.ndarray | None = None
 
 
 # ----------------------------------------------------------------------------- frames
@@ -82,19 +92,31 @@ def write_frames(
     readings: np.ndarray,
     sensor_ids: Sequence[str],
     extra: Mapping[str, np.ndarray] | None = None,
+    sample_times: np.ndarray | None = None,
 ) -> None:
     """Write ``frames.csv``.  t (T,) [s] strictly increasing; readings (T, S) [N or Pa], finite;
-    sensor_ids (S,); extra: columns written after the sensors, name -> (T,) (integer arrays as integers)."""
-    write_text(path, frames_text(path, t, readings, sensor_ids, extra), RecordingError)
+    sensor_ids (S,); extra: columns written after the sensors, name -> (T,) (integer arrays as integers);
+    sample_times (T, S) [s]: each sensor's sample time, written as ``t_<id>`` after the sensors, or None."""
+    write_text(path, frames_text(path, t, readings, sensor_ids, extra, sample_times), RecordingError)
 
 
-def frames_text(path, t, readings, sensor_ids, extra=None) -> str:
+def frames_text(path, t, readings, sensor_ids, extra=None, sample_times=None) -> str:
     """The text ``write_frames`` writes, after the same checks (``path`` only names the file in errors)."""
     src = str(path)
     t = _times(src, t)
     readings = _matrix(src, "readings", readings, len(t), len(sensor_ids))
     ids = [str(s) for s in sensor_ids]
     extra = dict(extra or {})
+    times = []
+    if sample_times is not None:
+        st = _matrix(src, "sample_times", sample_times, len(t), len(ids))
+        _check_finite(src, "sample_times", st.ravel())
+        late = np.argwhere(st > t[:, None] + SAMPLE_SLACK)
+        if late.size:
+            r, c = late[0]
+            raise RecordingError(f"{src}: cannot write: sensor {ids[c]!r}'s sample time at row {r} is after its frame")
+        times = [f"{SAMPLE_PREFIX}{i}" for i in ids]
+        extra = {**dict(zip(times, st.T)), **extra}
     names = ["t", *ids, *extra]
     _check_names(src, names)
     columns = [t, *readings.T]
@@ -120,13 +142,22 @@ def read_frames(
     after ``t`` that is not an extra column is a sensor, in file order.
     extra_columns: names of extra columns the caller knows (raw counts, a frame status); each one present
     is returned in ``Frames.extra``, the others need not be there.  Any other column is an error.
+    Sample-time columns (``t_<id>``, a sensor's id after the prefix, and no sensor of that name) are every
+    sensor's or none, each at most MAX_SAMPLE_AGE before its frame's t and not after it: ``Frames.sample_times``.
     """
     src = str(path)
     header, rows, lines = _read_csv(path, tolerate_truncation=True)
     if not header or header[0] != "t":
         raise RecordingError(f"{src}:1: first column must be 't' (got {quote(header[0])})")
     known_extra = set(extra_columns)
-    file_sensors = [n for n in header[1:] if n not in known_extra]
+    named = [n for n in header[1:] if n not in known_extra]
+    cut = len(SAMPLE_PREFIX)
+    if sensor_ids is not None:  # t_<x> that is not a sensor of the config: a sample time (of x, or of nothing)
+        config_ids = {str(s) for s in sensor_ids}
+        time_cols = {n: n[cut:] for n in named if n.startswith(SAMPLE_PREFIX) and n not in config_ids}
+    else:  # no config: t_<x> is a sample time when x is a column too
+        time_cols = {n: n[cut:] for n in named if n.startswith(SAMPLE_PREFIX) and n[cut:] in named}
+    file_sensors = [n for n in named if n not in time_cols]
     if sensor_ids is not None:
         want = [str(s) for s in sensor_ids]
         missing = [s for s in want if s not in file_sensors]
@@ -148,13 +179,48 @@ def read_frames(
         if not file_sensors:
             raise RecordingError(f"{src}:1: no sensor columns after 't'")
         order = file_sensors
+    _check_time_columns(src, time_cols, order)
     col = {name: i for i, name in enumerate(header)}
     data = _numbers(src, header, rows, lines)
     t = data[:, 0].copy()
     _check_increasing(src, "t", t, lines)
     readings = np.ascontiguousarray(data[:, [col[s] for s in order]])
     extra = {name: data[:, col[name]].copy() for name in header if name in known_extra}
-    return Frames(t, readings, tuple(order), extra)
+    sample_times = None
+    if time_cols:
+        sample_times = np.ascontiguousarray(data[:, [col[SAMPLE_PREFIX + s] for s in order]])
+        _check_sample_times(src, t, sample_times, order, lines)
+    return Frames(t, readings, tuple(order), extra, sample_times)
+
+
+def _check_time_columns(src, time_cols: dict[str, str], sensors: list[str]) -> None:
+    """Sample-time columns name sensors of the file, and every one of them or none."""
+    if not time_cols:
+        return
+    stray = [c for c, sid in time_cols.items() if sid not in sensors]
+    if stray:
+        raise RecordingError(
+            f"{src}:1: column {quote(stray[0])} is the sample time of no sensor (the sensors are {_id_list(sensors)})"
+        )
+    lacking = [s for s in sensors if SAMPLE_PREFIX + s not in time_cols]
+    if lacking:
+        raise RecordingError(
+            f"{src}:1: sample-time columns for some sensors but not for {_id_list(lacking)}: "
+            f"give every sensor's '{SAMPLE_PREFIX}<id>' column or none"
+        )
+
+
+def _check_sample_times(src, t, sample_times, sensors, lines) -> None:
+    """Each sample time at or before its frame's t and at most MAX_SAMPLE_AGE before it."""
+    age = t[:, None] - sample_times
+    bad = np.argwhere((age < -SAMPLE_SLACK) | (age > MAX_SAMPLE_AGE))
+    if bad.size:
+        r, c = bad[0]
+        name = quote(SAMPLE_PREFIX + sensors[c])
+        what = "after its frame's t" if age[r, c] < 0 else f"more than {MAX_SAMPLE_AGE:g} s before its frame's t"
+        raise RecordingError(
+            f"{src}:{lines[r]}: column {name}: sample time {float(sample_times[r, c])!r} is {what} ({float(t[r])!r})"
+        )
 
 
 # ----------------------------------------------------------------------------- TUM

@@ -37,7 +37,9 @@ def run_files(run: Run, out_dir: str | os.PathLike = ".") -> dict[str, str]:
     if run.kidnap_time is not None:
         comment += f"\nkidnap_time = {float(run.kidnap_time)!r}"
     return {
-        FRAMES_FILE: frames_text(out_dir / FRAMES_FILE, run.t, run.readings, run.sensor_ids),
+        FRAMES_FILE: frames_text(
+            out_dir / FRAMES_FILE, run.t, run.readings, run.sensor_ids, sample_times=getattr(run, "sample_times", None)
+        ),
         GROUNDTRUTH_FILE: tum_text(out_dir / GROUNDTRUTH_FILE, run.t, run.truth, comment),
         CONTROLS_FILE: controls_text(out_dir / CONTROLS_FILE, run.t, run.controls),
     }

@@ -2,7 +2,7 @@
 the sensors read (``sensors``, with the HX711 board of ``floorloc.hx711``), and a whole run (``run``).
 ``floorloc.io.runs`` writes a run's files."""
 
-from floorloc.hx711 import HX711Model, hx711_frames
+from floorloc.hx711 import HX711Model, hx711_frames, hx711_timed_frames
 from floorloc.sim.controller import Kidnap, follow_reference
 from floorloc.sim.run import Run, simulate
 from floorloc.sim.sensors import hx711_readings, white_readings
@@ -28,6 +28,7 @@ __all__ = [
     "Run",
     "follow_reference",
     "hx711_frames",
+    "hx711_timed_frames",
     "hx711_readings",
     "reference_trajectory",
     "robot_reach",

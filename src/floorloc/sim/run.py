@@ -34,6 +34,8 @@ class Run:
     reference: (T, 3) the planned poses.
     kidnap_time: [s] the first frame at the new place, or None.
     trajectory: its kind.
+    sample_times: (T, S) [s] when each reading was converted (realistic HX711 runs), or None (white noise:
+        every reading at its frame's time).
     """
 
     t: np.ndarray
@@ -44,6 +46,7 @@ class Run:
     reference: np.ndarray
     kidnap_time: float | None
     trajectory: str = ""
+    sample_times: np.ndarray | None = None
 
 
 def simulate(
@@ -110,8 +113,10 @@ def simulate(
 
     true_readings = floor.pose_readings(wrapped_poses(truth))
     check_on_plate(floor, t, truth, true_readings)
+    sample_times = None
     if realistic:
-        readings = hx711_readings(floor, t, truth, arrive, hx711 or HX711Model(), rng)
+        readings, sample_times = hx711_readings(floor, t, truth, arrive, hx711 or HX711Model(), rng)
+        sample_times.setflags(write=False)
     else:
         readings = white_readings(true_readings, floor.noise_std, rng)
     arrays = [t, wrapped_poses(truth), controls, readings, ref.poses]
@@ -123,4 +128,5 @@ def simulate(
         reference=arrays[4],
         kidnap_time=float(t[kidnap.frame]) if kidnap is not None else None,
         trajectory=trajectory,
+        sample_times=sample_times,
     )

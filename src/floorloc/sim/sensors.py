@@ -9,7 +9,7 @@ import numpy as np
 
 from floorloc.errors import FloorlocError, OffPlateError
 from floorloc.floor import Floor
-from floorloc.hx711 import HX711Model, hx711_frames, white_noise
+from floorloc.hx711 import HX711Model, hx711_timed_frames, white_noise
 
 
 def white_readings(true_readings: np.ndarray, noise_std: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -24,8 +24,9 @@ def hx711_readings(
     arrive: np.ndarray,
     model: HX711Model,
     rng: np.random.Generator,
-) -> np.ndarray:
-    """Frames (T, S) [N] of the load cells on HX711s, each conversion reading the floor at the pose of its time.
+) -> tuple[np.ndarray, np.ndarray]:
+    """Frames (T, S) [N] of the load cells on HX711s, each conversion reading the floor at the pose of its time,
+    and their sample times (T, S) [s] (``floorloc.hx711.hx711_timed_frames``).
 
     t: (T,) [s] frame times.
     truth, arrive: (T, 3) [m, m, rad], headings unwrapped, as ``controller.follow_reference`` gives them.
@@ -42,7 +43,7 @@ def hx711_readings(
             check_on_plate(floor, times, poses, r)
         return r[:, channel]
 
-    return hx711_frames(t, clean, floor.noise_std, model, rng)
+    return hx711_timed_frames(t, clean, floor.noise_std, model, rng)
 
 
 def check_on_plate(floor: Floor, t, poses, readings) -> None:
