@@ -6,8 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from conftest import EXAMPLES
+
 from floorloc.config import load_config
 from floorloc.errors import RecordingError
 from floorloc.floor import Floor
