@@ -64,7 +64,7 @@ def test_record_then_localize_reaches_the_simulated_accuracy(board):
     assert "320 frames kept" in res.stderr and "corrupted" not in res.stderr
     lines = (d / "rec" / "frames.csv").read_text().splitlines()
     assert len(lines) == 321 and lines[0].endswith(
-        ",seq,board_ms,status," + ",".join(f"raw_s{i}" for i in range(1, 10))
+        ",seq,board_ms,status," + ",".join([f"raw_s{i}" for i in range(1, 10)] + [f"t_s{i}" for i in range(1, 10)])
     )
 
     res = floorloc("localize", SIM, d / "rec" / "frames.csv", "--out", d / "est.tum", "--seed", 1)

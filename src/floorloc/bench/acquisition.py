@@ -262,7 +262,7 @@ class FrameLog:
         ]
         if self.sample_times:
             ages = np.zeros(len(raw)) if ages is None else np.asarray(ages, dtype=float)
-            fields += [repr(float(t) - a / 1000.0) for a in ages]
+            fields += [repr(float(t) - float(a) / 1000.0) for a in ages]
         self._log.write(",".join(fields) + "\n")
         self.lines += 1
 
