@@ -42,10 +42,12 @@ def test_white_noise_pf_converges_every_run_and_tracks_at_the_bound():
     assert np.rad2deg(f["heading_rmse_converged"]) <= 0.28  # measured 0.226 deg; +25 % is 0.282
 
 
-def test_realistic_hx711_pf_converges_every_run_within_0_62_mm():
+def test_realistic_hx711_pf_converges_every_run_within_1_3_of_the_asynchronous_bound():
+    """Each channel at its own time (protocol 2's sample times; before them 0.514 mm, 2.3x the white bound)."""
     f = pf("realistic", 6)
     assert f["converged"] == f["runs"] == 6
-    assert f["position_rmse_converged"] <= 0.62e-3  # measured 0.514 mm (README: 0.51); +25 % is 0.643 mm
+    assert f["rmse_over_pcrb"] <= 1.3  # measured 1.14 (0.336 / 0.295 mm, the asynchronous model's bound)
+    assert f["position_rmse_converged"] <= 0.42e-3  # measured 0.336 mm; +25 % is 0.42 mm
 
 
 def test_kidnapped_pf_is_back_within_3_s_every_run():

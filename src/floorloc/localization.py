@@ -335,11 +335,17 @@ def controls_for_frames(t_frames: np.ndarray, t_controls: np.ndarray, controls: 
     return controls[best]
 
 
-def run(estimator, t: np.ndarray, frames: np.ndarray, controls: np.ndarray | None) -> Iterator[Estimate]:
-    """Step an estimator through frames (T, S) at times t (T,), yielding one Estimate per frame."""
+def run(
+    estimator, t: np.ndarray, frames: np.ndarray, controls: np.ndarray | None, before: Callable | None = None
+) -> Iterator[Estimate]:
+    """Step an estimator through frames (T, S) at times t (T,), yielding one Estimate per frame;
+    before(k, control), if given, is called before frame k's step."""
     dts = frame_intervals(t)
     for k in range(len(t)):
-        yield estimator.step(None if controls is None else controls[k], frames[k], float(dts[k]))
+        u = None if controls is None else controls[k]
+        if before is not None:
+            before(k, u)
+        yield estimator.step(u, frames[k], float(dts[k]))
 
 
 def localize(
@@ -353,6 +359,7 @@ def localize(
     progress: Callable[[int], None] | None = None,
     snapshot_frames: tuple[int, ...] = (),
     check_floor: bool = True,
+    sample_times: np.ndarray | None = None,
 ) -> Trajectory:
     """Localize over a whole recording.
 
@@ -369,6 +376,9 @@ def localize(
     check_floor: OffFloorError before the run if most frames cannot carry the
     robot (``check_load``), or once every estimate of the first second is off
     the floor (``FloorWatch``); each pose's ``on_floor`` flag is kept either way.
+    sample_times (T, S) [s, t's clock]: when each reading was converted (a recording's ``t_<id>``
+    columns): the filters read each channel at its own time (``filters.asynchronous``) and ``latency``
+    is not applied; None: every reading at its frame's time, less ``latency``.
     """
     if len(t) == 0:
         raise FloorlocError("the recording has no frames")
@@ -386,10 +396,23 @@ def localize(
     snapshots = {}
     latency = options.latency if options.latency is not None else floor.cfg.filter.latency
     motion = getattr(est, "motion", None)
+    before = None
+    if sample_times is not None and isinstance(getattr(est, "measurement", None), FloorMeasurement):
+        from floorloc.filters.asynchronous import AsynchronousMeasurement, frame_offsets
+
+        offsets = frame_offsets(t, sample_times)
+        est.measurement = asynchronous = AsynchronousMeasurement(est.measurement, est.motion)
+        latency = 0.0  # the estimate is at the frame's time: each channel was read at its own
+
+        dts = frame_intervals(t)
+
+        def before(k, u):  # a particle filter's particles before the step: each one's previous state
+            asynchronous.set_frame(offsets[k], u, getattr(est, "particles", None) if k else None, float(dts[k]))
+
     start = None
     if START in snapshot_frames and getattr(est, "initializer", None) is not None:
         est.initializer = start = _FirstDraw(est.initializer)
-    for k, e in enumerate(run(est, t, frames, controls)):
+    for k, e in enumerate(run(est, t, frames, controls, before)):
         mean = e.mean
         if latency and motion is not None:
             # The readings show the robot `latency` ago: report where it is at the frame's time,

@@ -24,8 +24,10 @@ from floorloc.evaluation.pcrb import pcrb, position_bound
 
 #: The scenarios of the accuracy table (README, "Accuracy"):
 #: white: white sensor noise at the config's noise_std, for which the PCRB is exact;
-#: realistic: HX711 recordings (drift, quantization, spikes, unsynchronized channels), the filters told
-#: the readings' mean latency REALISTIC_LATENCY;
+#: realistic: HX711 recordings (drift, quantization, spikes, unsynchronized channels) with each channel's
+#: sample time, which the filters use (``filters.asynchronous``), scored against the bound of that model
+#: (``asynchronous_pcrb``); with ``sample_times=False`` the filters are told only the readings' mean latency
+#: REALISTIC_LATENCY, against the same bound;
 #: kidnap: white noise, the robot carried 0.3 m at half time;
 #: no-controls: white noise, no controls (the velocities in the filter's state).
 SCENARIOS = ("white", "realistic", "kidnap", "no-controls")
@@ -140,6 +142,7 @@ def score_seed(
     duration: float = 10.0,
     particles: int | None = None,
     config: str | os.PathLike | None = None,
+    sample_times: bool = True,
 ) -> dict[str, dict]:
     """Simulate one run of a scenario and score each method on it: {method: ``score_run``'s row}.
 
@@ -149,6 +152,8 @@ def score_seed(
     duration [s]: of a TABLE_TRAJECTORY at TABLE_RATE.
     particles: None for the config's [filter].
     config: a floor file (default the shipped examples/paper_sim.toml).
+    sample_times: realistic only: the filters read each channel at its own time (False: at its frame's time
+    less REALISTIC_LATENCY, as before protocol 2).  Either way the bound is the asynchronous model's.
 
     No method is given a start pose.  dead-reckoning is skipped without controls.  Each row also
     carries ``seconds``, the method's wall time on the run.
@@ -176,20 +181,34 @@ def score_seed(
         realistic=scenario == "realistic",
         kidnap_time=kidnap,
     )
-    bound = position_bound(
-        pcrb(
-            floor, run.truth, run.controls, frame_intervals(run.t), cfg.motion.velocity_noise, cfg.motion.yaw_rate_noise
+    noise = (cfg.motion.velocity_noise, cfg.motion.yaw_rate_noise)
+    if run.sample_times is not None:  # each channel at its own time: that model's bound
+        from floorloc.filters.asynchronous import asynchronous_pcrb, frame_offsets
+
+        offsets = frame_offsets(run.t, run.sample_times)
+        bound = position_bound(
+            asynchronous_pcrb(floor, run.truth, run.controls, frame_intervals(run.t), offsets, *noise)
         )
-    )
+    else:
+        bound = position_bound(pcrb(floor, run.truth, run.controls, frame_intervals(run.t), *noise))
     controls = None if scenario == "no-controls" else run.controls
-    options = Options(particles=particles, latency=REALISTIC_LATENCY if scenario == "realistic" else 0.0)
+    use_times = run.sample_times is not None and sample_times
+    latency = REALISTIC_LATENCY if scenario == "realistic" and not use_times else 0.0
+    options = Options(particles=particles, latency=latency)
     out = {}
     for method in methods:
         if method == "dead-reckoning" and controls is None:
             continue
         t0 = time.perf_counter()
         traj = localize(
-            floor, run.t, run.readings, controls, method=method, seed=seed + _FILTER_SEED_OFFSET, options=options
+            floor,
+            run.t,
+            run.readings,
+            controls,
+            method=method,
+            seed=seed + _FILTER_SEED_OFFSET,
+            options=options,
+            sample_times=run.sample_times if use_times else None,
         )
         seconds = time.perf_counter() - t0
         out[method] = {**score_run(run.t, run.truth, traj.poses, bound, run.kidnap_time), "seconds": seconds}
@@ -204,6 +223,7 @@ def run_scenario(
     particles: int | None = None,
     config: str | os.PathLike | None = None,
     mapper: Callable = map,
+    sample_times: bool = True,
 ) -> dict[str, dict]:
     """The accuracy table's figures of one scenario: {method: ``pool_runs``'s figures over the seeds}.
 
@@ -211,7 +231,14 @@ def run_scenario(
     ``mapper`` runs them: the builtin ``map`` in this process, or an executor's (for example
     ``ProcessPoolExecutor(2).map``) for several.
     """
-    one = functools.partial(score_seed, methods=tuple(methods), duration=duration, particles=particles, config=config)
+    one = functools.partial(
+        score_seed,
+        methods=tuple(methods),
+        duration=duration,
+        particles=particles,
+        config=config,
+        sample_times=sample_times,
+    )
     rows = list(mapper(one, itertools.repeat(scenario), seeds))
     return {m: pool_runs([r[m] for r in rows if m in r]) for m in methods if any(m in r for r in rows)}
 
