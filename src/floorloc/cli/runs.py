@@ -200,7 +200,8 @@ def _mm(value) -> str:
 @click.option("--velocity-noise", type=POSITIVE, help="Override [motion] [m/s].")
 @click.option("--yaw-rate-noise", type=POSITIVE, help="Override [motion] [rad/s].")
 @options.latency(
-    "How long the readings lag their timestamps [s] (an HX711 at f SPS: about 1/f); overrides [filter] latency."
+    "How long the readings lag their timestamps [s] (an HX711 at f SPS: about 1/f); overrides [filter] latency. "
+    "Unused for a recording with sample-time columns (t_<id>): each channel is read at its own time."
 )
 @click.option("--out", required=True, type=FILE, help="Estimated trajectory (TUM).")
 def localize(config, frames, controls, method, seed, out, **filter_given):
@@ -223,7 +224,10 @@ def localize(config, frames, controls, method, seed, out, **filter_given):
     fl = Floor(cfg)
     t0 = time.perf_counter()
     with LazyProgress(len(rec.t), method) as advance:
-        traj = run_localize(fl, rec.t, rec.readings, u, method=method, seed=seed, options=opts, progress=advance)
+        times = rec.sample_times  # each channel's own time, where the recording has them
+        traj = run_localize(
+            fl, rec.t, rec.readings, u, method=method, seed=seed, options=opts, progress=advance, sample_times=times
+        )
     elapsed = time.perf_counter() - t0
     write_tum(
         out, traj.t, traj.poses, header_comment=f"floorloc {__version__} localize --method {method} --seed {seed}"
