@@ -20,6 +20,9 @@ from floorloc.robot import GRAVITY
 
 #: The board's frame period [s]: the firmware's FRAME_PERIOD_MS (firmware/README.md), the paper's 50 ms frames.
 FRAME_PERIOD = 0.05
+#: [s] how long before its end (its sample time) a conversion's value is centred: half the period at 86 SPS,
+#: the middle of 80-92 SPS (a sigma-delta conversion averages the load over its period).
+CONVERSION_CENTRE = 0.5 / 86
 #: A 20 kg cell (the cells of ``examples/paper_sim.toml``) at gain 128: 127 counts/g, rated load [N].
 COUNTS_PER_GRAM = 127.0
 FULL_SCALE = 20.0 * GRAVITY

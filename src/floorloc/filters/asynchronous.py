@@ -32,15 +32,13 @@ import numpy as np
 
 from floorloc.errors import FloorlocError
 from floorloc.filters.models import FloorMeasurement
+from floorloc.hx711 import CONVERSION_CENTRE
 from floorloc.plate.influence import InfluenceField, _add_point_load, wheel_xy
 
 if TYPE_CHECKING:
     from floorloc.filters.base import MotionModel
     from floorloc.floor import Floor
 
-#: [s] how long before its sample time a conversion's value is centred: half the period at 86 SPS, the
-#: middle of the HX711's 80-92 SPS (docs/protocol.md; floorloc.hx711 reads the load at the period's middle).
-CONVERSION_CENTRE = 0.5 / 86
 #: [s] offsets closer than this are one group (one evaluation of the field per group and frame).
 OFFSET_RESOLUTION = 1e-4
 #: Fastest a particle may have moved since its previous state for the line between them to be its path

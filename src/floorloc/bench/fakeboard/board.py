@@ -6,11 +6,12 @@
 mode) and phase.  ``convert(t)`` gives a frame's content at time t: the latest conversion of each channel
 with its fresh bit; a channel that has not converted since the previous frame repeats its value with the bit
 clear (as at boot, where channels read 0 until their first conversion); ``sample_times`` holds when each
-channel's latest conversion completed (what a version 2 frame's ages say).  A conversion reads the load at the
-middle of its conversion period (a run or a plain callable source; a ``Scene``, whose clock cannot go back, at
-the frame's time) plus white noise (``noise_std`` [N]), rounded to counts and clamped to the 24-bit rails.
-The load is the source's (a simulated run, a callable ``newtons(t) -> (N,)``, a ``Scene``, or nothing) plus any masses
-placed.  ``calibration()`` returns the exact offsets and gains.
+channel's latest conversion completed (what a version 2 frame's ages say).  A conversion reads the load at
+the middle of its conversion period (a run or a plain callable source read there; a ``Scene`` through its
+``readings_at``; another source with sensor ids at the frame's time) plus white noise (``noise_std`` [N]),
+rounded to counts and clamped to the 24-bit rails.  The load is the source's (a simulated run, a callable
+``newtons(t) -> (N,)``, a ``Scene``, or nothing) plus any masses placed.  ``calibration()`` returns the
+exact offsets and gains.
 """
 
 from __future__ import annotations
@@ -102,8 +103,10 @@ class BoardModel:
         n = self.n_channels
         fresh, self._conversion = next_frame(t, self.rates, self.phases, self._conversion)
         self.sample_times = completion_time(self._conversion, self.rates, self.phases)
-        if self._any_time:  # each conversion averages the load over its period: the load at its middle
-            middles = self.sample_times - 0.5 / self.rates
+        middles = self.sample_times - 0.5 / self.rates  # a conversion averages the load over its period
+        if hasattr(self.source, "readings_at"):  # a Scene: each channel at its own time
+            clean = np.asarray(self.source.readings_at(middles), dtype=float)
+        elif self._any_time:
             clean = np.array([self._newtons(m)[c] for c, m in enumerate(middles)], dtype=float)
         else:
             clean = self._newtons(t)

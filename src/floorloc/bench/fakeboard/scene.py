@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from floorloc.errors import FloorlocError
-from floorloc.hx711 import FRAME_PERIOD
+from floorloc.hx711 import CONVERSION_CENTRE, FRAME_PERIOD
 
 #: What the robot of a Scene does.
 ROBOT_MODES = ("drive", "still", "none")
@@ -52,6 +52,7 @@ class Scene:
         self._still_readings = np.zeros(n)
         self._zeros = np.zeros(n)
         self._drive_start = 0.0
+        self._value_times: np.ndarray | None = None  # (T, S): the time each of the run's readings stands for
         self.set_robot(robot, 0.0)
 
     def set_robot(self, mode: str, t: float, pose=None) -> None:
@@ -87,6 +88,26 @@ class Scene:
         return base + self._rng.standard_normal(len(base)) * self._noise
 
     __call__ = newtons
+
+    def readings_at(self, times: np.ndarray) -> np.ndarray:
+        """(S,) [N]: sensor c's reading at its own time times[c] [s] (each HX711 channel converting on its own
+        clock).  Driving, the run's readings interpolated linearly between the times they stand for (a
+        realistic run's sample times less ``CONVERSION_CENTRE``, else its frame times), looping as ``newtons``
+        does and its first reading before the drive began; otherwise ``newtons`` at the latest of the times."""
+        times = np.asarray(times, dtype=float)
+        if self.mode != "drive":
+            return self.newtons(float(times.max()))
+        run_t = np.asarray(self.run.t, dtype=float)
+        if self._value_times is None:
+            st = getattr(self.run, "sample_times", None)
+            readings = np.asarray(self.run.readings, dtype=float)
+            stood = np.broadcast_to(run_t[:, None], readings.shape) if st is None else st - CONVERSION_CENTRE
+            self._value_times = np.ascontiguousarray(stood, dtype=float)
+        run_time = run_t[0] + np.maximum(times - self._drive_start, 0.0) % self._span
+        readings = self.run.readings
+        return np.array(
+            [np.interp(run_time[c], self._value_times[:, c], readings[:, c]) for c in range(len(times))], dtype=float
+        )
 
     @property
     def sensor_ids(self) -> list[str]:
