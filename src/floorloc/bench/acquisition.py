@@ -370,9 +370,13 @@ def live(
     before it, status (the frame's ``Status``), on_floor (the estimate lies on the plate).
     tum_path: each pose is also appended to this TUM file as it comes.  status(dict) about every
     ``status_every`` s: rate [Hz], latency [s], dropped, skipped, corrupted, off_floor (poses so far), the last
-    pose.  No controls: the robot tells nothing, so the no-controls motion model runs.
+    pose.  No controls: the robot tells nothing, so the no-controls motion model runs.  A version 2 board's
+    frames (each channel's age) are read each channel at its own time (``filters.asynchronous``; the latency
+    option then does not apply).
     Returns a summary: poses, off_floor, interrupted, warm_up (frames of the first second) and the reader's counts.
     """
+    from floorloc.filters.asynchronous import prepare
+    from floorloc.hx711 import CONVERSION_CENTRE
     from floorloc.localization import FIRST_STRETCH, FloorWatch, Options, check_load, make_estimator, motion_model
 
     if method not in LIVE_METHODS:
@@ -395,9 +399,13 @@ def live(
         t, dt = clock.update(frame)
         if dt is None and steps:  # the board restarted or came back: the old cloud means nothing now
             est = make_estimator(method, floor, options, with_controls=False, rng=rng)
-        e = est.step(None, z, FRAME_PERIOD if dt is None else dt)
+        step = FRAME_PERIOD if dt is None else dt
+        own_times = frame.ages is not None and prepare(  # a version 2 board: each channel at its own time
+            est, -frame.ages[calibration.channels] / 1000.0 - CONVERSION_CENTRE, None, step
+        )
+        e = est.step(None, z, step)
         steps += 1
-        mean = e.mean if motion is None else motion.mean(e.mean[None], None, latency_comp)[0]
+        mean = e.mean if motion is None or own_times else motion.mean(e.mean[None], None, latency_comp)[0]
         return t, e, mean
 
     first: list = []

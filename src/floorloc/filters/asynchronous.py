@@ -217,6 +217,21 @@ class AsynchronousMeasurement:
         return out
 
 
+def prepare(estimator, offsets: np.ndarray, control, dt: float) -> bool:
+    """Before an estimator's next step: each channel's offset (S,) [s] (``frame_offsets``' row) for it.
+
+    Its ``FloorMeasurement`` is wrapped (once) in an ``AsynchronousMeasurement`` and told the frame, its
+    particles (if any) as their previous states; False (nothing done) for an estimator without one (cop,
+    dead reckoning).  For a filter stepped a frame at a time (``floorloc live``)."""
+    meas = getattr(estimator, "measurement", None)
+    if isinstance(meas, FloorMeasurement):
+        meas = estimator.measurement = AsynchronousMeasurement(meas, estimator.motion)
+    if not isinstance(meas, AsynchronousMeasurement):
+        return False
+    meas.set_frame(offsets, control, getattr(estimator, "particles", None), dt)
+    return True
+
+
 def asynchronous_pcrb(
     floor: Floor,
     truth: np.ndarray,
