@@ -2,7 +2,7 @@
 
     python benchmarks/bench_accuracy.py [--seeds 100] [--scenario white|realistic|kidnap|no-controls|all]
                                         [--workers 2] [--json results.json] [--config FLOOR.toml]
-                                        [--methods pf,ekf]
+                                        [--methods pf,ekf] [--no-sample-times]
 
 Scenario: examples/paper_sim.toml (or --config: benchmarks/configs/raised_floor_4x3.toml is a 4 x 3-panel
 raised floor whose figure-8 crosses seams and passes 4 cm from a panel corner), a figure-8 at 0.1 m/s
@@ -12,8 +12,9 @@ unless 'no-controls'.  The scenarios, the convergence rule and the pooling are t
 ``accuracy_table``); this script only runs them.
 
 * white: white sensor noise at the config's noise_std, for which the PCRB is exact;
-* realistic: HX711 recordings (drift, quantization, spikes, unsynchronized channels), the filters
-  told the readings' mean latency (1/86 s);
+* realistic: HX711 recordings (drift, quantization, spikes, unsynchronized channels) with each channel's
+  sample time, which the filters use, against the PCRB of that model (``filters.asynchronous``); with
+  --no-sample-times the filters are told only the readings' mean latency (1/86 s), as before;
 * kidnap: white noise, the robot carried 0.3 m at half time; "back" = position < 5 mm and
   heading < 5 deg again (held 0.5 s) within 3 s of the kidnap;
 * no-controls: white noise, no controls.csv (the velocities are in the filter's state).
@@ -53,6 +54,7 @@ def main() -> None:
     ap.add_argument("--json", type=Path)
     ap.add_argument("--config", type=Path, default=ROOT / "examples" / "paper_sim.toml", help="the floor file")
     ap.add_argument("--methods", help="comma-separated methods (default: every method the scenario scores)")
+    ap.add_argument("--no-sample-times", action="store_true", help="realistic: one latency for every channel")
     args = ap.parse_args()
     scenarios = SCENARIOS if args.scenario == "all" else (args.scenario,)
     report = {}
@@ -70,6 +72,7 @@ def main() -> None:
                 args.particles,
                 args.config,
                 mapper=pool.map,
+                sample_times=not args.no_sample_times,
             )
         report[scenario] = figures
         print(f"\n== {scenario} on {args.config.name}: {args.seeds} seeds, {time.perf_counter() - t0:.0f} s")
