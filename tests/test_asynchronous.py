@@ -90,3 +90,34 @@ def test_the_asynchronous_bound_is_the_synchronous_one_at_zero_offsets_and_above
     asyn = position_bound(asynchronous_pcrb(floor, run.truth, run.controls, dt, offsets, *noise))
     ratio = np.sqrt(np.mean(asyn[20:] ** 2) / np.mean(position_bound(sync)[20:] ** 2))
     assert 1.1 < ratio < 1.6  # measured 1.32: part of each frame's readings is about the previous pose
+
+
+def test_evaluate_reports_the_asynchronous_bound_of_a_recording(setup, tmp_path):
+    """`floorloc evaluate CONFIG --controls --frames`: the bound of the recording's own sample times."""
+    import json
+
+    from click.testing import CliRunner
+
+    from floorloc.cli import cli
+    from floorloc.io.runs import write_run
+
+    cfg, floor, run, _ = setup
+    write_run(run, tmp_path / "run")
+    config, d = str(EXAMPLES / "paper_sim.toml"), tmp_path / "run"
+    args = ["evaluate", config, "--gt", str(d / "groundtruth.tum"), "--est", str(d / "groundtruth.tum"), "--json"]
+    args += ["--controls", str(d / "controls.csv")]
+    sync = json.loads(CliRunner().invoke(cli, args).output)
+    result = CliRunner().invoke(cli, [*args, "--frames", str(d / "frames.csv")])
+    assert result.exit_code == 0, result.output
+    asyn = json.loads(result.output)
+    offsets = frame_offsets(run.t, run.sample_times)
+    dt = frame_intervals(run.t)
+    noise = (cfg.motion.velocity_noise, cfg.motion.yaw_rate_noise)
+    expected = position_bound(asynchronous_pcrb(floor, run.truth, run.controls, dt, offsets, *noise))
+    assert asyn["pcrb_position_rms"] == pytest.approx(np.sqrt(np.mean(expected**2)), rel=1e-9)
+    assert asyn["pcrb_position_rms"] > 1.1 * sync["pcrb_position_rms"]
+    # A recording without sample times is one line naming it.
+    white = simulate(floor, "figure8", 3.0, rng=np.random.default_rng(2))
+    write_run(white, tmp_path / "white")
+    bad = CliRunner().invoke(cli, [*args, "--frames", str(tmp_path / "white" / "frames.csv")])
+    assert bad.exit_code == 1 and "no sample-time columns (t_<id>)" in bad.output

@@ -27,6 +27,12 @@ from floorloc.io.files import check_output_dir
 @options.deprecated_config()
 @click.option("--controls", help="controls.csv of the run: with CONFIG, adds the posterior Cramér-Rao bound.")
 @click.option(
+    "--frames",
+    "frames_path",
+    help="frames.csv of the run, with sample-time columns (t_<id>): the bound is that of readings each at its own "
+    "time (with CONFIG and --controls).",
+)
+@click.option(
     "--max-dt",
     type=POSITIVE,
     default=DEFAULT_MAX_DT,
@@ -71,6 +77,7 @@ def evaluate(
     est_path,
     config_option,
     controls,
+    frames_path,
     max_dt,
     offset,
     align,
@@ -92,6 +99,8 @@ def evaluate(
         config = config_option
     if (config is None) != (controls is None):
         raise click.UsageError("the PCRB needs both CONFIG and --controls")
+    if frames_path is not None and config is None:
+        raise click.UsageError("--frames gives the PCRB's sample times: it needs CONFIG and --controls")
     if align_window is not None and not align:
         raise click.UsageError("--align-window needs --align")
     if not math.isfinite(offset):
@@ -132,7 +141,12 @@ def evaluate(
     bound_floor = Floor(cfg) if cfg is not None else None
     u = controls_for_frames(t_gt, t_u, u_rows) if t_u is not None else None
     # Convergence is timed from the first matched pose: a recording may start in the middle of the truth.
-    summary = ev.evaluate_trajectory(t_gt, gt, t_est, est, max_dt, offset, floor=bound_floor, controls=u)
+    bound = None
+    if frames_path is not None:
+        from floorloc.filters.asynchronous import bound_from_recording
+
+        bound = bound_from_recording(bound_floor, t_gt, gt, u, frames_path)
+    summary = ev.evaluate_trajectory(t_gt, gt, t_est, est, max_dt, offset, floor=bound_floor, controls=u, bound=bound)
     summary.update(
         n_estimate=n_estimate,
         time_offset=offset,

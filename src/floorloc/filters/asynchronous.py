@@ -232,6 +232,44 @@ def prepare(estimator, offsets: np.ndarray, control, dt: float) -> bool:
     return True
 
 
+def bound_from_recording(
+    floor: Floor, t: np.ndarray, truth: np.ndarray, controls: np.ndarray, frames_path
+) -> np.ndarray:
+    """(T,) [m]: the position bound along a simulated truth (t (T,) [s], truth (T, 3)) of readings each at the
+    sample times of its recording ``frames_path`` (``t_<id>`` columns), one frame at each truth time.
+
+    FloorlocError (one line, naming the file) for a recording without sample times, or without a frame at
+    some truth time."""
+    from floorloc.evaluation import frame_intervals
+    from floorloc.evaluation.pcrb import position_bound
+    from floorloc.io.recordings import read_frames
+
+    frames = read_frames(frames_path, sensor_ids=floor.sensor_ids, extra_columns=_recording_extras(floor))
+    if frames.sample_times is None:
+        raise FloorlocError(f"{frames_path}: no sample-time columns (t_<id>): the bound needs each reading's time")
+    t = np.asarray(t, dtype=float)
+    k = np.clip(np.searchsorted(frames.t, t), 0, len(frames.t) - 1)
+    k = np.where((k > 0) & (np.abs(frames.t[k - 1] - t) < np.abs(frames.t[k] - t)), k - 1, k)
+    off = np.flatnonzero(np.abs(frames.t[k] - t) > 1e-6)
+    if off.size:
+        raise FloorlocError(f"{frames_path}: no frame at the ground truth's time {t[off[0]]!r} s (is it that run's?)")
+    motion = floor.cfg.motion
+    if motion is None:
+        raise FloorlocError("the config has no [motion] section, which the PCRB needs")
+    offsets = frame_offsets(frames.t, frames.sample_times)[k]
+    return position_bound(
+        asynchronous_pcrb(
+            floor, truth, controls, frame_intervals(t), offsets, motion.velocity_noise, motion.yaw_rate_noise
+        )
+    )
+
+
+def _recording_extras(floor: Floor) -> tuple[str, ...]:
+    from floorloc.bench.acquisition import recording_columns
+
+    return recording_columns(floor.sensor_ids)
+
+
 def asynchronous_pcrb(
     floor: Floor,
     truth: np.ndarray,
