@@ -300,7 +300,7 @@ def record(
         raise FloorlocError(f"the board sent no frame within {first_timeout:g} s")
     calibration.check_channels(first.n_channels)
     path = Path(out_dir) / FRAMES_FILE
-    log_file = FrameLog(path, floor.sensor_ids, sample_times=first.ages is not None)
+    log_file = FrameLog(path, floor.sensor_ids, sample_times=getattr(first, "ages", None) is not None)
     clock = BoardClock()
     kept, interrupted = 0, False
     first_second: list[np.ndarray] | None = []
@@ -314,7 +314,8 @@ def record(
                 )
             newtons = calibration.to_newtons(frame.counts)
             t, _ = clock.update(frame)
-            ages = None if frame.ages is None else frame.ages[calibration.channels]
+            ages = getattr(frame, "ages", None)
+            ages = None if ages is None else ages[calibration.channels]
             log_file.append(t, newtons, frame, np.asarray(frame.counts)[calibration.channels], ages)
             kept += 1
             if first_second is not None:
@@ -400,8 +401,9 @@ def live(
         if dt is None and steps:  # the board restarted or came back: the old cloud means nothing now
             est = make_estimator(method, floor, options, with_controls=False, rng=rng)
         step = FRAME_PERIOD if dt is None else dt
-        own_times = frame.ages is not None and prepare(  # a version 2 board: each channel at its own time
-            est, -frame.ages[calibration.channels] / 1000.0 - CONVERSION_CENTRE, None, step
+        ages = getattr(frame, "ages", None)  # a version 2 board: each channel at its own time
+        own_times = ages is not None and prepare(
+            est, -ages[calibration.channels] / 1000.0 - CONVERSION_CENTRE, None, step
         )
         e = est.step(None, z, step)
         steps += 1
