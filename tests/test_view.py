@@ -144,3 +144,23 @@ def test_a_replay_gives_the_offline_poses_and_a_seek_the_same_ones(floor, run):
     assert np.allclose(poses[:21], offline.poses[:21], atol=1e-12)
     assert np.allclose(poses[21:], offline.poses[10:], atol=1e-12)  # the pipeline again from the start
     assert np.array_equal(steps[5][3], run.truth[5])
+
+
+def test_a_replay_of_a_recording_with_sample_times_reads_each_channel_at_its_own_time(floor):
+    """A realistic run carries each channel's sample time: the replay's poses are localize's with them, and differ
+    from those that ignore them (the times reach the filter)."""
+    real = simulate(floor, "figure8", 1.0, rng=np.random.default_rng(5), realistic=True)
+    assert real.sample_times is not None
+    options = Options(particles=300)
+    offline = localize(
+        floor, real.t, real.readings, real.controls, seed=3, options=options, sample_times=real.sample_times
+    )
+    plain = localize(floor, real.t, real.readings, real.controls, seed=3, options=options)
+    poses = []
+    player = Replay(
+        floor, real.t, real.readings, real.controls, options=options, seed=3, speed=None, sample_times=real.sample_times
+    )
+    player.sinks.append(lambda step, status: poses.append(step.pose.copy()))
+    assert player.run() == len(real.t)
+    assert np.allclose(np.array(poses), offline.poses, atol=1e-12)
+    assert not np.allclose(offline.poses, plain.poses, atol=1e-9)

@@ -222,14 +222,18 @@ class FrameLog:
 
     A new file gets the header; an existing one is appended to if its header is the same, refused
     otherwise (two layouts in one file would be unreadable).  Columns: t [s since the epoch], each
-    sensor [N], then ``recording_columns``.  t comes from ``BoardClock``.
+    sensor [N], then ``recording_columns``, then with ``sample_times`` (a version 2 board) each sensor's sample
+    time ``t_<id>`` [s, t's clock] (docs/formats.md).  t comes from ``BoardClock``.
     """
 
-    def __init__(self, path: str | Path, sensor_ids):
+    def __init__(self, path: str | Path, sensor_ids, sample_times: bool = False):
         from floorloc.io.files import open_append
+        from floorloc.io.recordings import SAMPLE_PREFIX
 
         self.path = Path(path)
-        self.header = ",".join(("t", *sensor_ids, *recording_columns(sensor_ids)))
+        self.sample_times = sample_times
+        times = tuple(f"{SAMPLE_PREFIX}{sid}" for sid in sensor_ids) if sample_times else ()
+        self.header = ",".join(("t", *sensor_ids, *recording_columns(sensor_ids), *times))
         self.path.parent.mkdir(parents=True, exist_ok=True)
         existing = self.path.is_file() and self.path.stat().st_size > 0
         cut = False
@@ -245,7 +249,9 @@ class FrameLog:
         self._log.write("\n" if cut else "" if existing else self.header + "\n")
         self.lines = 0
 
-    def append(self, t: float, newtons: np.ndarray, frame, raw: np.ndarray) -> None:
+    def append(self, t: float, newtons: np.ndarray, frame, raw: np.ndarray, ages: np.ndarray | None = None) -> None:
+        """ages (S,) [ms]: each sensor's age in the frame (written as t - age when the log has sample times; a
+        frame without them, its ages dropped as contradictory, gets its own t)."""
         fields = [
             repr(float(t)),
             *(repr(float(v)) for v in newtons),
@@ -254,6 +260,9 @@ class FrameLog:
             str(int(frame.status)),
             *(str(int(c)) for c in raw),
         ]
+        if self.sample_times:
+            ages = np.zeros(len(raw)) if ages is None else np.asarray(ages, dtype=float)
+            fields += [repr(float(t) - float(a) / 1000.0) for a in ages]
         self._log.write(",".join(fields) + "\n")
         self.lines += 1
 
@@ -291,7 +300,7 @@ def record(
         raise FloorlocError(f"the board sent no frame within {first_timeout:g} s")
     calibration.check_channels(first.n_channels)
     path = Path(out_dir) / FRAMES_FILE
-    log_file = FrameLog(path, floor.sensor_ids)
+    log_file = FrameLog(path, floor.sensor_ids, sample_times=getattr(first, "ages", None) is not None)
     clock = BoardClock()
     kept, interrupted = 0, False
     first_second: list[np.ndarray] | None = []
@@ -305,7 +314,9 @@ def record(
                 )
             newtons = calibration.to_newtons(frame.counts)
             t, _ = clock.update(frame)
-            log_file.append(t, newtons, frame, np.asarray(frame.counts)[calibration.channels])
+            ages = getattr(frame, "ages", None)
+            ages = None if ages is None else ages[calibration.channels]
+            log_file.append(t, newtons, frame, np.asarray(frame.counts)[calibration.channels], ages)
             kept += 1
             if first_second is not None:
                 first_second.append(newtons)
@@ -362,7 +373,9 @@ def live(
     before it, status (the frame's ``Status``), on_floor (the estimate lies on the plate).
     tum_path: each pose is also appended to this TUM file as it comes.  status(dict) about every
     ``status_every`` s: rate [Hz], latency [s], dropped, skipped, corrupted, off_floor (poses so far), the last
-    pose.  No controls: the robot tells nothing, so the no-controls motion model runs.
+    pose.  No controls: the robot tells nothing, so the no-controls motion model runs.  A version 2 board's
+    frames (each channel's age) are read each channel at its own time (``filters.asynchronous``; the latency
+    option then does not apply).
     observer(dict) after each emit (the view, an MCAP file): pose (emit's dict), estimate (the ``Estimate``),
     mean (3,) or (5,) as emitted, particles (N, D) or None, readings (S,) [N], counts (the frame's raw counts),
     reset (the filter started again: the first pose, or after a board restart), reader (the reader's counts),
@@ -372,6 +385,8 @@ def live(
     pose then says which (``controls``: "known" or "none").
     Returns a summary: poses, off_floor, interrupted, warm_up (frames of the first second) and the reader's counts.
     """
+    from floorloc.filters.asynchronous import prepare
+    from floorloc.hx711 import CONVERSION_CENTRE
     from floorloc.localization import FIRST_STRETCH, FloorWatch, Options, check_load, make_estimator, motion_model
 
     if method not in LIVE_METHODS:
@@ -405,9 +420,15 @@ def live(
             est = new_estimator()
             seen["reset"] = True
         seen["readings"] = z
-        e = est.step(None if controls is None else controls(t), z, FRAME_PERIOD if dt is None else dt)
+        step = FRAME_PERIOD if dt is None else dt
+        u = None if controls is None else controls(t)
+        ages = getattr(frame, "ages", None)  # a version 2 board: each channel at its own time
+        own_times = ages is not None and prepare(
+            getattr(est, "est", None) or est, -ages[calibration.channels] / 1000.0 - CONVERSION_CENTRE, u, step
+        )
+        e = est.step(u, z, step)
         steps += 1
-        mean = e.mean if motion is None else motion.mean(e.mean[None], None, latency_comp)[0]
+        mean = e.mean if motion is None or own_times else motion.mean(e.mean[None], None, latency_comp)[0]
         return t, e, mean
 
     first: list = []

@@ -98,13 +98,13 @@ def start_foxglove(floor: Floor, mcap, foxglove: bool, host: str, port: int):
     return sink
 
 
-def localize_to_mcap(floor: Floor, t, readings, controls, mcap, method, seed, opts, progress):
+def localize_to_mcap(floor: Floor, t, readings, controls, mcap, method, seed, opts, progress, sample_times=None):
     """localize's trajectory with the run written to the MCAP file (nothing left there if it fails)."""
     from floorloc.view.replay import localize_through
 
     sink = start_foxglove(floor, mcap, False, "127.0.0.1", 0)
     try:
-        traj = localize_through(floor, t, readings, controls, [sink], method, seed, opts, progress)
+        traj = localize_through(floor, t, readings, controls, [sink], method, seed, opts, progress, sample_times)
     except BaseException:
         sink.abort()
         raise
@@ -353,7 +353,18 @@ def replay(
     opts = filter_options(particles=particles, latency=latency)
     paced = view or foxglove
     speed = speed if paced else None
-    player = Replay(fl, t, readings, u, method=method, options=opts, seed=seed, speed=speed, truth=truth)
+    player = Replay(
+        fl,
+        t,
+        readings,
+        u,
+        method=method,
+        options=opts,
+        seed=seed,
+        speed=speed,
+        truth=truth,
+        sample_times=rec.sample_times,
+    )
     # The ports first (a port in use is said before the influence field is built), then the floor.
     server = publisher = sink = None
     ok = False

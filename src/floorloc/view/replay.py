@@ -64,11 +64,21 @@ class Stepper:
         self.est = make_estimator(method, floor, options, with_controls, self.rng)
         self.latency = options.latency if options.latency is not None else floor.cfg.filter.latency
         self.motion = getattr(self.est, "motion", None)
+        self._first = True
 
-    def step(self, control, z: np.ndarray, dt: float):
+    def step(self, control, z: np.ndarray, dt: float, offsets: np.ndarray | None = None):
+        """offsets (S,) [s]: each channel's sample time less the frame's (``filters.asynchronous.frame_offsets``'
+        row), as ``localization.localize`` reads a recording with sample-time columns; the latency then does
+        not apply."""
+        if offsets is not None:
+            from floorloc.filters.asynchronous import prepare
+
+            if prepare(self.est, offsets, control, dt) and self._first:  # as localize: no states before frame 0
+                self.est.measurement.set_frame(offsets, control, None, dt)
+        self._first = False
         e = self.est.step(control, z, dt)
         mean = e.mean
-        if self.latency and self.motion is not None:
+        if self.latency and self.motion is not None and offsets is None:
             mean = self.motion.mean(mean[None], control, self.latency)[0]
         return mean[:3].copy(), np.asarray(e.cov)[:3, :3].copy(), e
 
@@ -108,6 +118,7 @@ class Replay:
         speed: float | None = 1.0,
         truth: Sequence[np.ndarray | None] | None = None,
         sinks: Sequence[Sink] = (),
+        sample_times: np.ndarray | None = None,
     ):
         if len(t) == 0:
             raise FloorlocError("the recording has no frames")
@@ -117,6 +128,11 @@ class Replay:
         self.truth = truth
         self.sinks = list(sinks)
         self.dts = frame_intervals(self.t)
+        self.offsets = None  # (T, S) [s]: each channel's sample time less its frame's, where the recording has them
+        if sample_times is not None:
+            from floorloc.filters.asynchronous import frame_offsets
+
+            self.offsets = frame_offsets(self.t, sample_times)
         self.status = Status(mode="replay")
         self._commands: queue.Queue = queue.Queue()
         self._stopped = threading.Event()
@@ -154,7 +170,7 @@ class Replay:
             if target is not None:  # the pipeline again from the start, unpublished, up to the frame before
                 k, stepper, watch = self._index(target), self._stepper(), FloorWatch(self.floor)
                 for j in range(k):
-                    pose, _, _ = stepper.step(self._u(j), self.readings[j], float(self.dts[j]))
+                    pose, _, _ = stepper.step(self._u(j), self.readings[j], float(self.dts[j]), self._offsets(j))
                     watch(float(self.t[j]), pose)
                 reset, clock, show_one = True, self._clock(k), self.paused  # paused: show where it moved to
             if k >= len(self.t):
@@ -164,7 +180,7 @@ class Replay:
             if self.paused and not show_one:
                 continue
             self._wait(clock, k)
-            pose, cov, e = stepper.step(self._u(k), self.readings[k], float(self.dts[k]))
+            pose, cov, e = stepper.step(self._u(k), self.readings[k], float(self.dts[k]), self._offsets(k))
             flag = watch(float(self.t[k]), pose)
             now = time.monotonic()
             if self.speed is not None and now - clock(k) > LATE:
@@ -199,6 +215,9 @@ class Replay:
 
     def _stepper(self) -> Stepper:
         return Stepper(self.floor, self.method, self.options, self.seed, self.controls is not None)
+
+    def _offsets(self, k: int) -> np.ndarray | None:
+        return None if self.offsets is None else self.offsets[k]
 
     def _u(self, k: int):
         return None if self.controls is None else self.controls[k]
@@ -242,6 +261,7 @@ def localize_through(
     seed: int = 0,
     options: Options | None = None,
     progress: Callable[[int], None] | None = None,
+    sample_times: np.ndarray | None = None,
 ):
     """``localization.localize`` (the same poses, the same checks) with every step handed to sinks as it comes
     (an MCAP file of a whole run, particles included, without keeping them) -> ``localization.Trajectory``."""
@@ -257,6 +277,8 @@ def localize_through(
         if progress:
             progress(step.k)
 
-    player = Replay(floor, t, readings, controls, method, options, seed, speed=None, sinks=[*sinks, keep])
+    player = Replay(
+        floor, t, readings, controls, method, options, seed, speed=None, sinks=[*sinks, keep], sample_times=sample_times
+    )
     player.run()
     return Trajectory(np.asarray(t, dtype=float), poses, cov, relocalized, method, {}, flags)
