@@ -13,7 +13,7 @@ from floorloc.plate.influence import InfluenceField, influence_field
 from floorloc.plate.model import PlateModel
 from floorloc.plate.tiled.field import TiledField
 from floorloc.plate.tiled.system import tiled_field
-from floorloc.robot import RobotModel
+from floorloc.robot import NamedRobot, RobotModel
 
 #: On a tiled floor the centre of pressure uses the cells this many panel sides beyond the robot's reach.
 PRESSURE_PANELS = 2
@@ -47,8 +47,19 @@ class Floor:
     @cached_property
     def robot(self) -> RobotModel:
         if self.cfg.robot is None:
+            if self.cfg.robots is not None:
+                raise FloorlocError("config describes several robots ([[robots]]); this needs one [robot]")
             raise FloorlocError("config has no [robot] section")
         return RobotModel.from_config(self.cfg.robot)
+
+    @cached_property
+    def robots(self) -> tuple[NamedRobot, ...]:
+        """Every robot on the floor: the ``[[robots]]`` in config order, or the one ``[robot]`` (id "robot")."""
+        if self.cfg.robots is not None:
+            return tuple(NamedRobot.from_config(r) for r in self.cfg.robots)
+        if self.cfg.robot is None:
+            raise FloorlocError("config has no [robot] section")
+        return (NamedRobot.from_config(self.cfg.robot, id="robot"),)
 
     @property
     def sensor_ids(self) -> list[str]:

@@ -79,3 +79,51 @@ class RobotModel:
     def wheel_positions(self, poses: np.ndarray) -> np.ndarray:
         """poses (M, 3) -> (M, n, 2) [m]."""
         return wheel_positions(poses, self.wheels)
+
+
+@dataclass(frozen=True)
+class NamedRobot:
+    """One robot of several on a floor (``[[robots]]``), as the simulator and the filters see it.
+
+    id: the config's, unique on the floor.
+    wheels (W, 2) [m]: contact points in the body frame.
+    unit_loads (W,) [N/kg]: each wheel's load per kg of the robot's total mass.  The loads are linear in the
+    total mass (``wheel_loads``) because a payload sits at the centre of mass: loads = total mass * unit_loads.
+    mass [kg]: without payload.
+    payload: (min, max) [kg] of an unknown extra mass, or None (the mass is known).
+    center_of_mass (2,) [m]: in the body frame.
+    """
+
+    id: str
+    wheels: np.ndarray
+    unit_loads: np.ndarray
+    mass: float
+    payload: tuple[float, float] | None
+    center_of_mass: np.ndarray
+
+    @classmethod
+    def from_config(cls, robot, id: str | None = None) -> NamedRobot:
+        """A ``config.Robot`` (id given) or ``config.FleetRobot`` (its own id and payload)."""
+        wheels = np.array(robot.wheels, dtype=float)
+        com = np.array(robot.center_of_mass, dtype=float)
+        return cls(
+            id if id is not None else robot.id,
+            wheels,
+            wheel_loads(1.0, wheels, com),
+            float(robot.mass),
+            getattr(robot, "payload", None),
+            com,
+        )
+
+    def loads(self, total_mass: float) -> np.ndarray:
+        """(W,) [N]: each wheel's load with the robot's total mass [kg] (base plus payload)."""
+        return total_mass * self.unit_loads
+
+    def model(self, extra: float = 0.0) -> RobotModel:
+        """The robot carrying ``extra`` kg as a RobotModel (wheels and loads)."""
+        return RobotModel(self.wheels, self.loads(self.mass + extra))
+
+    @property
+    def reach(self) -> float:
+        """Largest distance of a wheel from the body origin [m]."""
+        return float(np.hypot(*self.wheels.T).max())

@@ -14,6 +14,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import re
 import tomllib
 from pathlib import Path
 from typing import Annotated, Any, ClassVar, Literal
@@ -148,6 +149,36 @@ class Robot(_Frozen):
         return self
 
 
+class FleetRobot(Robot):
+    """One of several robots (``[[robots]]``): a ``[robot]`` table with an id and, if it carries something
+    unknown, the range of that payload (extra mass at the centre of mass, which may change at any time)."""
+
+    id: str = Field(min_length=1, description="unique; names the robot's files (letters, digits, '_', '-', '.')")
+    payload: tuple[float, float] | None = Field(default=None, description="[min, max] extra mass [kg]")
+
+    @field_validator("id")
+    @classmethod
+    def _file_name(cls, v):
+        if not ROBOT_ID.fullmatch(v):
+            raise ValueError(f"must be letters, digits, '_', '-' or '.', not first a '.' (it names files; got {quote(v)})")
+        return v
+
+    @field_validator("payload")
+    @classmethod
+    def _range(cls, v):
+        if v is not None:
+            lo, hi = v
+            if lo < 0 or hi < 0:
+                raise ValueError(f"both ends must be >= 0 kg (got {fmt(list(v))})")
+            if lo > hi:
+                raise ValueError(f"min {fmt(lo)} kg is above max {fmt(hi)} kg (got {fmt(list(v))})")
+        return v
+
+
+#: A robot id as it may appear in a file name (groundtruth_<id>.tum).
+ROBOT_ID = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9_.-]*")
+
+
 #: Defaults of the optional [motion] keys for the small, slow robots of the paper (0.1 m/s cruise): the
 #: no-controls filter's white acceleration [m/s^2, rad/s^2] and the robot's limits [m/s, rad/s].
 ACCEL_NOISE, YAW_ACCEL_NOISE = 0.5, 4.0
@@ -237,6 +268,7 @@ class FloorConfig(_Frozen):
     supports: tuple[Support, ...] = ()
     sensors: tuple[Sensor, ...]
     robot: Robot | None = None
+    robots: tuple[FleetRobot, ...] | None = None
     motion: Motion | None = None
     filter: Filter = Filter()
     floor: TiledFloor | None = None
@@ -262,7 +294,7 @@ class FloorConfig(_Frozen):
 
     @model_validator(mode="after")
     def _consistent(self):
-        _raise_problems("FloorConfig", cross_key_problems(self))
+        _raise_problems("FloorConfig", cross_key_problems(self) + robots_problems(self))
         return self
 
     @property
@@ -367,3 +399,4 @@ def _rigid_or_positive(v):
 # The checks and the tiled floor read this module's models and names, so they are imported last.
 from floorloc.config.checks import cross_key_problems, mechanism_reason  # noqa: E402, F401
 from floorloc.config.tiled import expand_pedestals, tiled_problems  # noqa: E402, F401
+from floorloc.config.robots import robots_problems  # noqa: E402
