@@ -160,7 +160,7 @@ class FleetRobot(Robot):
     @classmethod
     def _file_name(cls, v):
         if not ROBOT_ID.fullmatch(v):
-            raise ValueError(f"must be letters, digits, '_', '-' or '.', not first a '.' (it names files; got {quote(v)})")
+            raise ValueError(f"must be letters, digits, '_', '-' or '.', not first a '.' (names files; got {quote(v)})")
         return v
 
     @field_validator("payload")
@@ -398,5 +398,5 @@ def _rigid_or_positive(v):
 
 # The checks and the tiled floor read this module's models and names, so they are imported last.
 from floorloc.config.checks import cross_key_problems, mechanism_reason  # noqa: E402, F401
-from floorloc.config.tiled import expand_pedestals, tiled_problems  # noqa: E402, F401
 from floorloc.config.robots import robots_problems  # noqa: E402
+from floorloc.config.tiled import expand_pedestals, tiled_problems  # noqa: E402, F401
