@@ -39,8 +39,12 @@ class FiniteRange(click.FloatRange):
 POSITIVE = FiniteRange(min=0, min_open=True)
 
 
-def trajectory(help: str = "The path the robot is commanded along."):
-    """--trajectory: a kind of sim's, or waypoints:FILE (parse it with ``parse_trajectory``)."""
+def trajectory(help: str = "The path the robot is commanded along.", several: bool = False):
+    """--trajectory: a kind of sim's, or waypoints:FILE (parse it with ``parse_trajectory``); ``several``: given
+    once per robot as ID=SPEC where the config has [[robots]] (a tuple, empty when not given)."""
+    if several:
+        help += " Several robots ([[robots]]): ID=SPEC, once per robot. [default: figure8 for one robot]"
+        return click.option("--trajectory", multiple=True, metavar=f"[ID=]{TRAJECTORY_METAVAR}", help=help)
     return click.option("--trajectory", default="figure8", show_default=True, metavar=TRAJECTORY_METAVAR, help=help)
 
 

@@ -34,7 +34,13 @@ from floorloc.localization import METHODS
 
 @cli.command()
 @click.argument("config")
-@options.trajectory()
+@options.trajectory(several=True)
+@click.option(
+    "--payload",
+    multiple=True,
+    metavar="ID=T:KG[,T:KG...]",
+    help="Several robots: from time T [s] robot ID carries KG kg more (0: puts it down); once per robot.",
+)
 @options.duration(help="Length of the run [s].")
 @click.option("--rate", type=POSITIVE, default=20.0, show_default=True, help="Frame rate [Hz].")
 @options.seed("Seed of the simulation's random generator.")
@@ -55,14 +61,25 @@ from floorloc.localization import METHODS
     help="How far --kidnap carries the robot [m].",
 )
 @click.option("--out", required=True, type=FOLDER, help="Folder for the recording.")
-def simulate(config, trajectory, duration, rate, seed, realistic, kidnap, kidnap_distance, out):
-    """Simulate a run on the floor in CONFIG: writes frames.csv, groundtruth.tum and controls.csv in OUT."""
+def simulate(config, trajectory, payload, duration, rate, seed, realistic, kidnap, kidnap_distance, out):
+    """Simulate a run on the floor in CONFIG: writes frames.csv, groundtruth.tum and controls.csv in OUT.
+
+    Several robots ([[robots]]): one --trajectory ID=SPEC each; writes frames.csv and per robot
+    groundtruth_<id>.tum, controls_<id>.csv and mass_<id>.csv."""
     from floorloc.io.runs import RUN_FILES, write_run
     from floorloc.sim import simulate as run_sim
 
     check_output_dir(out, "--out", files=RUN_FILES)
     cfg = load_config(config)
-    kind, waypoints = parse_trajectory(trajectory)
+    if cfg.robots is not None:
+        from floorloc.cli.multi import simulate_several
+
+        return simulate_several(cfg, trajectory, payload, duration, rate, seed, realistic, kidnap, out)
+    if payload:
+        raise click.UsageError("--payload is for several robots ([[robots]] in the config)")
+    if len(trajectory) > 1:
+        raise click.UsageError("one robot ([robot]) takes one --trajectory")
+    kind, waypoints = parse_trajectory(trajectory[0] if trajectory else "figure8")
     run = run_sim(
         Floor(cfg),
         kind,
@@ -180,7 +197,21 @@ def _mm(value) -> str:
 @cli.command()
 @click.argument("config")
 @click.argument("frames")
-@click.option("--controls", help="controls.csv with the commanded t,v,omega; without it the no-controls motion model.")
+@click.option(
+    "--controls",
+    multiple=True,
+    metavar="[ID=]FILE",
+    help="controls.csv with the commanded t,v,omega; without it the no-controls motion model.  Several robots: "
+    "ID=FILE, once per robot that has them.",
+)
+@click.option(
+    "--robots",
+    type=click.Choice(["config", "auto"]),
+    default="config",
+    show_default=True,
+    help="config: the config's robots; auto: robots of its [robot] type put down and lifted off at unknown "
+    "times, found from the readings (no controls; --out DIR gets track<k>.tum).",
+)
 @options.method(METHODS, "Estimator: particle filter, the paper's particle filter, EKF, or a baseline.")
 @options.particles()
 @options.seed()
@@ -202,16 +233,33 @@ def _mm(value) -> str:
 @options.latency(
     "How long the readings lag their timestamps [s] (an HX711 at f SPS: about 1/f); overrides [filter] latency."
 )
-@click.option("--out", required=True, type=FILE, help="Estimated trajectory (TUM).")
-def localize(config, frames, controls, method, seed, out, **filter_given):
-    """Localize the robot over a recording FRAMES (frames.csv) of the floor in CONFIG; write its poses as TUM."""
+@click.option(
+    "--out",
+    required=True,
+    type=click.Path(path_type=Path),
+    help="Estimated trajectory (TUM).  Several robots: a folder for <id>.tum and <id>.mass.csv.",
+)
+@click.pass_context
+def localize(ctx, config, frames, controls, robots, method, seed, out, **filter_given):
+    """Localize the robot over a recording FRAMES (frames.csv) of the floor in CONFIG; write its poses as TUM.
+
+    Several robots ([[robots]], or --robots auto): OUT is a folder; --particles counts per robot."""
     from floorloc.bench.acquisition import recording_columns
     from floorloc.io.recordings import read_controls, read_frames, write_tum
     from floorloc.localization import controls_for_frames, off_floor_warning
     from floorloc.localization import localize as run_localize
 
-    check_output_file(out, "--out", inputs=(config, frames, controls))
     cfg = load_config(config)
+    if cfg.robots is not None or robots == "auto":
+        from floorloc.cli.multi import localize_several
+
+        opts = filter_options(**filter_given)
+        return localize_several(cfg, frames, controls, robots, method, seed, out, opts)
+    out = FILE.convert(str(out), next(p for p in ctx.command.params if p.name == "out"), ctx)  # a file, as before
+    if len(controls) > 1:
+        raise click.UsageError("one robot ([robot]) takes one --controls FILE")
+    controls = controls[0] if controls else None
+    check_output_file(out, "--out", inputs=(config, frames, controls))
     rec = read_frames(frames, sensor_ids=cfg.sensor_ids, extra_columns=recording_columns(cfg.sensor_ids))
     if len(rec.t) == 0:
         raise FloorlocError(f"{frames}: no frames after the header (an empty recording)")

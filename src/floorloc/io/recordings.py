@@ -18,6 +18,9 @@
     command is unused (the simulator writes (0, 0): the robot starts at rest).
 ``waypoints.csv``
     Header ``x,y`` [m], one waypoint a row, driven in order.
+``mass_<id>.csv`` and ``<id>.mass.csv``
+    A robot's total mass over time: header ``t,mass`` [s, kg] (the truth), or ``t,mass,std`` [s, kg, kg]
+    (an estimate and its standard deviation).
 
 Readers validate strictly and raise ``RecordingError`` with one line naming the file, the line and what is
 wrong (``run/frames.csv:14: column 's3': not a number ('abc')``), quoting at most 80 characters of a bad
@@ -31,7 +34,7 @@ write leaves what was there), through a symbolic link, or streamed to a FIFO or 
 are written as ``repr`` of a Python float (the shortest string that reads back to the same double), so a
 round trip is bit-exact.  Every TUM line, in a file or appended live, is made by ``tum_line``/``tum_lines``.
 
-One module of about 500 lines: the four formats share one strict CSV reader (``_read_csv``, ``_numbers``)
+One module of about 540 lines: the five formats share one strict CSV reader (``_read_csv``, ``_numbers``)
 and its file:line messages; a module per format would each import them from a fifth.
 """
 
@@ -56,6 +59,8 @@ GROUNDTRUTH_FILE = "groundtruth.tum"
 CONTROLS_FILE = "controls.csv"
 CONTROLS_HEADER = ("t", "v", "omega")
 WAYPOINTS_HEADER = ("x", "y")
+MASS_HEADER = ("t", "mass")
+MASS_STD_HEADER = ("t", "mass", "std")
 #: Largest | |q| - 1 | read_tum takes silently; evo and the TUM tools write unit quaternions to ~1e-9.
 QUATERNION_NORM_TOL = 1e-3
 #: Largest |x|, |y| [m] a trajectory may hold: a kilometre is beyond any hall; 1e308 would overflow the errors.
@@ -291,6 +296,40 @@ def read_controls(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
     t = data[:, 0].copy()
     _check_increasing(src, "t", t, lines)
     return t, np.ascontiguousarray(data[:, 1:])
+
+
+# ----------------------------------------------------------------------------- mass
+
+
+def write_mass(path: str | os.PathLike, t: np.ndarray, mass: np.ndarray, std: np.ndarray | None = None) -> None:
+    """Write a robot's mass over time: t (T,) [s]; mass (T,) [kg], its total; std (T,) [kg] for an estimate."""
+    write_text(path, mass_text(path, t, mass, std), RecordingError)
+
+
+def mass_text(path, t, mass, std=None) -> str:
+    """The text ``write_mass`` writes (header ``t,mass`` or ``t,mass,std``), after the same checks."""
+    src = str(path)
+    t = _times(src, t)
+    columns = [t, _matrix(src, "mass", np.reshape(mass, (-1, 1)), len(t), 1)[:, 0]]
+    if std is not None:
+        columns.append(_matrix(src, "std", np.reshape(std, (-1, 1)), len(t), 1)[:, 0])
+    names = list(MASS_HEADER if std is None else MASS_STD_HEADER)
+    for name, col in zip(names[1:], columns[1:]):
+        _check_finite(src, name, col)
+    return _csv_text(names, columns)
+
+
+def read_mass(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Read a mass file (header ``t,mass`` or ``t,mass,std``) -> (t (T,) [s], mass (T,) [kg], std (T,) or None)."""
+    src = str(path)
+    header, rows, lines = _read_csv(path, tolerate_truncation=True)
+    if tuple(header) not in (MASS_HEADER, MASS_STD_HEADER):
+        want = f"{','.join(MASS_HEADER)!r} or {','.join(MASS_STD_HEADER)!r}"
+        raise RecordingError(f"{src}:1: header must be {want} (got {quote(','.join(header))})")
+    data = _numbers(src, header, rows, lines)
+    t = data[:, 0].copy()
+    _check_increasing(src, "t", t, lines)
+    return t, data[:, 1].copy(), data[:, 2].copy() if data.shape[1] == 3 else None
 
 
 # ----------------------------------------------------------------------------- waypoints
