@@ -25,7 +25,13 @@ from floorloc.io.files import check_output_dir
 @click.option("--gt", "gt_path", required=True, help="Ground-truth trajectory (TUM).")
 @click.option("--est", "est_path", required=True, help="Estimated trajectory (TUM).")
 @options.deprecated_config()
-@click.option("--controls", help="controls.csv of the run: with CONFIG, adds the posterior Cramér-Rao bound.")
+@click.option(
+    "--controls",
+    multiple=True,
+    metavar="[ID=]FILE",
+    help="controls.csv of the run: with CONFIG, adds the posterior Cramér-Rao bound.  Several robots (--gt and "
+    "--est folders): ID=FILE, default the run's controls_<id>.csv; the bound is the joint one.",
+)
 @click.option(
     "--max-dt",
     type=POSITIVE,
@@ -90,6 +96,15 @@ def evaluate(
             raise click.UsageError("give the config once: CONFIG (--config is its deprecated spelling)")
         click.echo("warning: evaluate --config is deprecated; give CONFIG as the first argument", err=True)
         config = config_option
+    if Path(gt_path).is_dir():  # a run of several robots against localize's folder
+        from floorloc.cli.multi import evaluate_several
+
+        if align or interpolate or plot_dir:
+            raise click.UsageError("--align, --interpolate and --plot score one trajectory, not --gt/--est folders")
+        return evaluate_several(config, gt_path, est_path, controls, max_dt, offset, as_json)
+    if len(controls) > 1:
+        raise click.UsageError("one trajectory takes one --controls FILE")
+    controls = controls[0] if controls else None
     if (config is None) != (controls is None):
         raise click.UsageError("the PCRB needs both CONFIG and --controls")
     if align_window is not None and not align:

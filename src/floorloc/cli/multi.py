@@ -168,3 +168,137 @@ def localize_several(cfg, frames, controls, robots, method, seed, out, opts) -> 
         f"({1e3 * elapsed / max(1, len(rec.t)):.2f} ms/frame); written to {out}/ "
         + ("(track<k>.tum, track<k>.mass.csv)" if auto else "(<id>.tum, <id>.mass.csv)")
     )
+
+
+# ----------------------------------------------------------------------------- evaluate
+
+
+def evaluate_several(config, gt_dir, est_dir, controls, max_dt, offset, as_json) -> None:
+    """``floorloc evaluate --gt DIR --est DIR``: a run of several robots (``simulate`` with [[robots]]) against
+    ``localize``'s folder: per robot today's figures, matched by id, and its mass after each payload change; or,
+    against ``--robots auto``'s tracks, the OSPA distance per frame and the identity switches.  CONFIG adds the
+    joint PCRB (the controls: ``--controls ID=FILE``, else the run's controls_<id>.csv)."""
+    import json
+
+    from rich.console import Console
+
+    from floorloc import evaluation as ev
+    from floorloc.config import load_config
+    from floorloc.evaluation.payload import mass_errors
+    from floorloc.io.recordings import read_mass, read_tum
+
+    if not math.isfinite(offset):
+        raise FloorlocError(f"--offset must be a finite number of seconds (got {offset!r})")
+    gt_dir, est_dir = Path(gt_dir), Path(est_dir)
+    if not est_dir.is_dir():
+        raise FloorlocError(f"--est {est_dir}: expected a folder (localize's --out for several robots), as --gt is")
+    ids = sorted(p.name[len("groundtruth_") : -len(".tum")] for p in gt_dir.glob("groundtruth_*.tum"))
+    if not ids:
+        raise FloorlocError(f"--gt {gt_dir}: no groundtruth_<id>.tum in the folder (a run of several robots)")
+    truth = {rid: read_tum(gt_dir / f"groundtruth_{rid}.tum") for rid in ids}
+    tracks = sorted(p.stem for p in est_dir.glob(f"{TRACK_PREFIX}*.tum"))
+    by_id = [rid for rid in ids if (est_dir / f"{rid}.tum").exists()]
+    if not by_id and not tracks:
+        raise FloorlocError(f"--est {est_dir}: neither <id>.tum for the robots {', '.join(ids)} nor track<k>.tum")
+    if by_id and len(by_id) < len(ids):
+        missing = next(rid for rid in ids if rid not in by_id)
+        raise FloorlocError(f"--est {est_dir}: no {missing}.tum for robot {quote(missing)} of {gt_dir}")
+    bounds = {}
+    if config is not None:
+        cfg = load_config(config)
+        given = robot_values(controls, "--controls", ids)
+        paths = {rid: Path(given[rid]) if rid in given else gt_dir / f"controls_{rid}.csv" for rid in ids}
+        bounds = joint_bounds(Floor(cfg), truth, paths)
+    elif controls:
+        raise click.UsageError("--controls (for the joint PCRB) needs CONFIG")
+
+    summary: dict = {"robots": {}}
+    if by_id:
+        for rid in ids:
+            t_gt, gt = truth[rid]
+            t_est, est = read_tum(est_dir / f"{rid}.tum")
+            figures = ev.evaluate_trajectory(t_gt, gt, t_est, est, max_dt, offset, bound=bounds.get(rid))
+            true_mass, est_mass = gt_dir / f"mass_{rid}.csv", est_dir / f"{rid}.mass.csv"
+            if true_mass.exists() and est_mass.exists():
+                t_m, m, _ = read_mass(true_mass)
+                t_e, e, s = read_mass(est_mass)
+                figures |= mass_errors(t_m, m, t_e + offset, e, s)
+            summary["robots"][rid] = figures
+    else:
+        summary |= track_figures(truth, {k: read_tum(est_dir / f"{k}.tum") for k in tracks}, offset)
+    if as_json:
+        click.echo(json.dumps(summary))
+        return
+    _print_several(Console(), summary, est_dir, gt_dir)
+
+
+def joint_bounds(floor: Floor, truth: dict, controls: dict[str, Path]) -> dict[str, np.ndarray]:
+    """Each robot's position bound (T,) [m] from the joint PCRB (all robots' states together) along the truth."""
+    from floorloc.evaluation.multi import joint_pcrb
+    from floorloc.io.recordings import read_controls
+    from floorloc.localization import Options, controls_for_frames
+
+    ids = list(truth)
+    if floor.cfg.robots is None or sorted(r.id for r in floor.robots) != sorted(ids):
+        have = ", ".join(r.id for r in floor.robots) if floor.cfg.robots is not None else "one [robot]"
+        raise FloorlocError(f"CONFIG's robots ({have}) are not the run's ({', '.join(ids)})")
+    u = {}
+    for rid, path in controls.items():
+        t_u, rows = read_controls(path)
+        u[rid] = controls_for_frames(truth[rid][0], t_u, rows)
+    covs = joint_pcrb(floor, robot_specs(floor), {rid: truth[rid][1] for rid in ids}, u, Options())
+    return {rid: np.sqrt(np.asarray(covs[rid])[:, 0, 0] + np.asarray(covs[rid])[:, 1, 1]) for rid in ids}
+
+
+def track_figures(truth: dict, tracks: dict, offset: float) -> dict:
+    """``--robots auto``'s tracks against the robots' truth: OSPA per frame (cut-off 0.1 m, order 2), its mean,
+    the identity switches, and which track followed which robot (``floorloc.evaluation.multi``)."""
+    from floorloc.evaluation import multi
+
+    t = next(iter(truth.values()))[0]
+    series = multi.ospa_series(t, truth, {k: (te + offset, p) for k, (te, p) in tracks.items()})
+    return {
+        "ospa_mean": float(np.nanmean(series)),
+        "identity_switches": int(
+            multi.identity_switches(t, truth, {k: (te + offset, p) for k, (te, p) in tracks.items()})
+        ),
+        "n_tracks": len(tracks),
+    }
+
+
+def _print_several(console, summary: dict, est_dir, gt_dir) -> None:
+    from rich.table import Table
+
+
+    robots = summary["robots"]
+    if robots:
+        table = Table(title=f"{est_dir} against {gt_dir}, by robot", title_justify="left")
+        table.add_column("figure")
+        for rid in robots:
+            table.add_column(rid, justify="right")
+        keys = [k for k in next(iter(robots.values())) if k != "mass_changes"]
+        for key in keys:
+            table.add_row(key, *(_mass_or(key, f.get(key)) for f in robots.values()))
+        console.print(table)
+        for rid, f in robots.items():
+            for c in f.get("mass_changes", []):
+                parts = [
+                    f"{k.removeprefix('error_')} after: {v:.3g} kg"
+                    for k, v in c.items()
+                    if k.startswith("error_") and "over" not in k and v is not None
+                ]
+                console.print(
+                    f"{rid}: payload {c['before']:g} -> {c['after']:g} kg at {c['t']:.3f} s; error " + ", ".join(parts)
+                )
+    for key in ("ospa_mean", "identity_switches", "n_tracks"):
+        if key in summary:
+            value = summary[key]
+            console.print(f"{key}: {value * 1e3:.4g} mm" if key == "ospa_mean" else f"{key}: {value}")
+
+
+def _mass_or(key, value) -> str:
+    from floorloc.cli.evaluate import _fmt_value
+
+    if key.startswith("mass_") and value is not None:
+        return f"{value:.4g} kg"
+    return _fmt_value(key, value)
