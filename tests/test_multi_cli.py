@@ -1,0 +1,302 @@
+"""Several robots on one floor, the plumbing: the [[robots]] config, the simulator's summed readings and payload
+steps, the files simulate, localize and evaluate read and write, and what they refuse."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from conftest import EXAMPLES
+
+from floorloc.cli import cli
+from floorloc.config import load_config, parse_config, read_toml
+from floorloc.errors import ConfigError, FloorlocError
+from floorloc.floor import Floor
+from floorloc.io.recordings import read_controls, read_mass, read_tum
+from floorloc.robot import wheel_loads, wheel_positions
+
+TWO = EXAMPLES / "two_robots.toml"
+W1 = [[0.4, 0.4], [1.0, 0.4], [1.0, 0.6]]
+W2 = [[1.5, 1.3], [2.0, 1.3], [2.0, 1.0]]
+
+
+def invoke(*args):
+    return CliRunner().invoke(cli, [str(a) for a in args])
+
+
+def _waypoints(tmp, name, points):
+    path = tmp / name
+    path.write_text("x,y\n" + "".join(f"{x},{y}\n" for x, y in points))
+    return path
+
+
+def _two(tmp):
+    return [
+        "--trajectory",
+        f"r1=waypoints:{_waypoints(tmp, 'w1.csv', W1)}",
+        "--trajectory",
+        f"r2=waypoints:{_waypoints(tmp, 'w2.csv', W2)}",
+    ]
+
+
+# ----------------------------------------------------------------------------- config
+
+
+def _robots_config(**change):
+    data = read_toml(TWO)
+    for key, value in change.items():
+        data[key] = value
+    return data
+
+
+def test_the_example_describes_two_robots_with_their_loads_per_kg():
+    floor = Floor(load_config(TWO))
+    r1, r2 = floor.robots
+    assert (r1.id, r2.id, r1.payload, r2.payload) == ("r1", "r2", None, (0.0, 10.0))
+    # Loads are linear in the total mass: unit loads times the mass are wheel_loads, and sum to g per kg.
+    assert np.allclose(r2.unit_loads * 19.0, wheel_loads(19.0, r2.wheels, r2.center_of_mass), rtol=1e-13)
+    assert r2.unit_loads.sum() == pytest.approx(9.80665, rel=1e-12)
+    with pytest.raises(FloorlocError, match=r"several robots \(\[\[robots\]\]\)"):
+        _ = floor.robot  # no single robot to take silently
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (lambda d: d["robots"][1].update(id="r1"), "robots[1].id: 'r1' used twice (robots[0])"),
+        (lambda d: d["robots"][1].update(payload=[5.0, 2.0]), "robots[1].payload: min 5 kg is above max 2 kg"),
+        (lambda d: d["robots"][0].update(payload=[-1.0, 2.0]), "robots[0].payload: both ends must be >= 0 kg"),
+        (lambda d: d["robots"][0].update(id="a/b"), "robots[0].id: must be letters, digits"),
+        (lambda d: d["robots"][0].pop("id"), "robots[0].id: missing required key"),
+        (lambda d: d.update(robot=dict(d["robots"][0], id=None) | {"id": None}), None),
+        (lambda d: d.update(robots=[]), "robots: needs at least 1 robot (got 0)"),
+    ],
+    ids=["duplicate id", "payload min > max", "negative payload", "id not a file name", "no id", "both", "empty"],
+)
+def test_bad_robot_lists_are_one_line_each(change, message):
+    data = _robots_config()
+    change(data)
+    if message is None:  # [robot] and [[robots]] together
+        robot = {k: v for k, v in data["robots"][0].items() if k not in ("id", "payload")}
+        data["robot"] = robot
+        message = "robots: give [robot] (one robot) or [[robots]] (several), not both"
+    with pytest.raises(ConfigError) as info:
+        parse_config(data)
+    assert info.value.problems == [message] or any(p.startswith(message) for p in info.value.problems)
+    assert len(info.value.problems) == 1
+
+
+def test_a_single_robot_config_is_as_before():
+    floor = Floor(load_config(EXAMPLES / "raised_floor.toml"))
+    assert floor.cfg.robots is None and floor.robot.weight == pytest.approx(98.0665)
+    (only,) = floor.robots
+    assert only.id == "robot" and np.allclose(only.model().loads, floor.robot.loads)
+
+
+# ----------------------------------------------------------------------------- the simulator
+
+
+@pytest.fixture(scope="module")
+def floor():
+    fl = Floor(load_config(TWO), use_cache=False)
+    _ = fl.field
+    return fl
+
+
+def test_readings_are_the_sum_of_each_robots_direct_readings(floor, monkeypatch):
+    import floorloc.sim.multi as multi
+
+    monkeypatch.setattr(multi, "white_readings", lambda r, s, rng: r.copy())  # the readings without noise
+    specs = {"r1": ("waypoints", np.array(W1)), "r2": ("waypoints", np.array(W2))}
+    run = multi.simulate_many(floor, specs, 3.0, rng=np.random.default_rng(1), payloads={"r2": [(1.0, 4.0)]})
+    r1, r2 = floor.robots
+    expected = np.zeros_like(run.readings)
+    for robot in (r1, r2):
+        part = run.robots[robot.id]
+        for k in range(len(run.t)):  # each frame on its own, with that frame's wheel loads
+            loads = wheel_loads(part.mass[k], robot.wheels, robot.center_of_mass)
+            expected[k] += floor.field.pose_readings(part.truth[k : k + 1], robot.wheels, loads)[0]
+    assert np.allclose(run.readings, expected, rtol=1e-12, atol=1e-9)
+    # ... and the floor's direct answer for every wheel of both robots as point loads, at the step's frame.
+    k = int(np.searchsorted(run.t, 1.0))
+    points = [
+        (x, y, f)
+        for robot in (r1, r2)
+        for (x, y), f in zip(
+            wheel_positions(run.robots[robot.id].truth[k], robot.wheels)[0],
+            robot.loads(run.robots[robot.id].mass[k]),
+        )
+    ]
+    assert np.allclose(floor.direct_readings(points)[3], run.readings[k], rtol=1e-9, atol=1e-9)
+    assert run.readings[k, floor.load_cells].sum() == pytest.approx((10 + 15 + 4) * 9.80665, rel=1e-9)
+
+
+def test_payload_steps_change_the_mass_at_their_times(floor):
+    from floorloc.sim.multi import simulate_many
+
+    specs = {"r1": ("waypoints", np.array(W1)), "r2": ("waypoints", np.array(W2))}
+    run = simulate_many(floor, specs, 3.0, rng=np.random.default_rng(2), payloads={"r2": [(1.0, 4.0), (2.0, 0.0)]})
+    m = run.robots["r2"].mass
+    assert np.array_equal(m, np.where((run.t >= 1.0) & (run.t < 2.0), 19.0, 15.0))
+    assert np.all(run.robots["r1"].mass == 10.0) and run.robots["r2"].payload_times == (1.0, 2.0)
+
+
+# ----------------------------------------------------------------------------- simulate's files
+
+
+def test_simulate_writes_frames_and_each_robots_files(tmp_path):
+    out = tmp_path / "run"
+    res = invoke("simulate", TWO, *_two(tmp_path), "--payload", "r2=1:4,2:0", "--duration", "3", "--out", out)
+    assert res.exit_code == 0, res.output
+    names = {p.name for p in out.iterdir()}
+    assert names == {"frames.csv"} | {
+        f"{s}_{i}.{e}" for i in ("r1", "r2") for s, e in (("groundtruth", "tum"), ("controls", "csv"), ("mass", "csv"))
+    }
+    t, mass, std = read_mass(out / "mass_r2.csv")
+    assert std is None and mass[t < 1].max() == 15.0 and np.all(mass[(t >= 1) & (t < 2)] == 19.0)
+    assert np.all(mass[t >= 2] == 15.0)
+    t_gt, gt = read_tum(out / "groundtruth_r1.tum")
+    assert np.allclose(gt[0, :2], W1[0]) and len(t_gt) == len(t) == 61
+    assert read_controls(out / "controls_r2.csv")[1].shape == (61, 2)
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--trajectory", "r9=circle"], "--trajectory r9=circle: 'r9' is no robot of the config (robots: r1, r2)"),
+        (["--payload", "r1=1:3"], "payload of 'r1': the robot has no payload range in the config"),
+        (["--payload", "r2=1:30"], "payload of 'r2': 30 kg at 1 s is outside its payload range [0, 10] kg"),
+        (["--payload", "r2=2:1,1:0"], "payload of 'r2': step times must increase"),
+    ],
+    ids=["unknown robot", "payload on a known mass", "payload above its range", "steps out of order"],
+)
+def test_simulate_refuses_and_writes_nothing(tmp_path, extra, message):
+    res = invoke("simulate", TWO, *_two(tmp_path), *extra, "--duration", "3", "--out", tmp_path / "run")
+    assert res.exit_code == 1 and res.stderr.splitlines() == [f"error: {message}"] or message in res.stderr
+    assert len(res.stderr.splitlines()) == 1 and not (tmp_path / "run").exists()
+
+
+def test_overlapping_start_poses_and_paths_are_refused(tmp_path):
+    a = f"r1=waypoints:{_waypoints(tmp_path, 'a.csv', W1)}"
+    near = f"r2=waypoints:{_waypoints(tmp_path, 'b.csv', [[0.5, 0.5], [0.5, 1.2]])}"
+    res = invoke("simulate", TWO, "--trajectory", a, "--trajectory", near, "--duration", "2", "--out", tmp_path / "o")
+    assert res.exit_code == 1 and "robots 'r1' and 'r2': start poses overlap" in res.stderr
+    assert "convex hulls of their wheels" in res.stderr
+    cross = f"r2=waypoints:{_waypoints(tmp_path, 'c.csv', [[1.5, 0.4], [0.6, 0.4]])}"
+    res = invoke("simulate", TWO, "--trajectory", a, "--trajectory", cross, "--duration", "6", "--out", tmp_path / "o")
+    assert res.exit_code == 1 and "robots 'r1' and 'r2': paths overlap at t = " in res.stderr
+    assert not (tmp_path / "o").exists()
+
+
+def test_footprints_overlap_is_exact_for_two_squares():
+    from floorloc.sim.multi import footprint, footprints_overlap
+
+    square = footprint(np.array([[0.1, 0.1], [-0.1, 0.1], [0.0, 0.0], [-0.1, -0.1], [0.1, -0.1]]))
+    assert len(square) == 4  # the wheel inside is no corner
+    at = np.zeros((4, 3))
+    # side by side, just apart, a diamond's corner 0.0014 into the square, a diamond whose box (not itself) overlaps
+    other = np.array([[0.199, 0.0, 0.0], [0.201, 0.0, 0.0], [0.24, 0.0, np.pi / 4], [0.22, 0.22, np.pi / 4]])
+    assert footprints_overlap(at, square, other, square).tolist() == [True, False, True, False]
+
+
+# ----------------------------------------------------------------------------- localize and evaluate
+
+
+class _Track:
+    def __init__(self, t, poses, mass):
+        self.t, self.poses, self.mass = t, poses, mass
+        self.cov = np.zeros((len(t), 3, 3))
+        self.mass_std = np.full(len(t), 0.5)
+
+
+@pytest.fixture
+def stand_in(monkeypatch, tmp_path):
+    """A stand-in for floorloc.filters.multi (the filter half lands separately): every robot 'found' at the
+    truth of the run in tmp_path/run, its mass the base mass.  Records what the CLI passed."""
+    import sys
+    import types
+    from dataclasses import dataclass
+
+    seen = {}
+    fake = types.ModuleType("floorloc.filters.multi")
+
+    @dataclass
+    class RobotSpec:
+        id: str
+        wheels: np.ndarray
+        unit_loads: np.ndarray
+        mass: float
+        payload: tuple | None
+
+    def localize_many(floor, robots, t, frames, controls, options, rng):
+        seen.update(robots=robots, controls=controls, options=options, frames=frames.shape)
+        out = {}
+        for r in robots:
+            t_gt, gt = read_tum(tmp_path / "run" / f"groundtruth_{r.id}.tum")
+            out[r.id] = _Track(t, gt, np.full(len(t), r.mass))
+        return out
+
+    def localize_auto(floor, robot, t, frames, options, rng):
+        return {0: _Track(t[:5], np.tile([0.5, 0.5, 0.0], (5, 1)), np.full(5, robot.mass))}
+
+    fake.RobotSpec, fake.localize_many, fake.localize_auto = RobotSpec, localize_many, localize_auto
+    monkeypatch.setitem(sys.modules, "floorloc.filters.multi", fake)
+    return seen
+
+
+def test_localize_and_evaluate_several_robots(tmp_path, stand_in):
+    run = tmp_path / "run"
+    res = invoke("simulate", TWO, *_two(tmp_path), "--payload", "r2=1:4", "--duration", "3", "--out", run)
+    assert res.exit_code == 0, res.output
+    est = tmp_path / "est"
+    res = invoke("localize", TWO, run / "frames.csv", "--controls", f"r1={run / 'controls_r1.csv'}",
+                 "--particles", "500", "--out", est)  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert {p.name for p in est.iterdir()} == {"r1.tum", "r1.mass.csv", "r2.tum", "r2.mass.csv"}
+    assert [r.id for r in stand_in["robots"]] == ["r1", "r2"] and stand_in["options"].particles == 500
+    assert stand_in["controls"]["r1"].shape == (61, 2) and stand_in["controls"]["r2"] is None
+    assert stand_in["robots"][1].payload == (0.0, 10.0) and stand_in["robots"][1].mass == 15.0
+    t, m, s = read_mass(est / "r2.mass.csv")
+    assert np.all(m == 15.0) and np.all(s == 0.5)
+
+    res = invoke("evaluate", "--gt", run, "--est", est, "--json")
+    assert res.exit_code == 0, res.output
+    figures = json.loads(res.stdout)["robots"]
+    assert figures["r1"]["position_rmse"] == 0.0 and figures["r2"]["n"] == 61
+    (change,) = figures["r2"]["mass_changes"]  # the stand-in never saw the 4 kg
+    assert (change["t"], change["before"], change["after"], change["error_1s"]) == (1.0, 15.0, 19.0, 4.0)
+    assert change["error_over_std_1s"] == pytest.approx(8.0)
+
+
+def test_localize_auto_writes_tracks(tmp_path, stand_in):
+    run = tmp_path / "single"
+    sim = invoke("simulate", EXAMPLES / "raised_floor.toml", "--duration", "1", "--trajectory", "circle", "--out", run)
+    assert sim.exit_code == 0, sim.output
+    res = invoke(
+        "localize", EXAMPLES / "raised_floor.toml", run / "frames.csv", "--robots", "auto", "--out", tmp_path / "t"
+    )
+    assert res.exit_code == 0, res.output
+    assert {p.name for p in (tmp_path / "t").iterdir()} == {"track0.tum", "track0.mass.csv"}
+
+
+@pytest.mark.parametrize(
+    "args, code, message",
+    [
+        (lambda r, t: ["--controls", f"r9={r / 'controls_r1.csv'}", "--out", t / "e"], 1, "--controls r9="),
+        (lambda r, t: ["--controls", f"{r / 'controls_r1.csv'}", "--out", t / "e"], 2, "expected ID=VALUE"),
+        (lambda r, t: ["--method", "ekf", "--out", t / "e"], 2, "particle filter (pf) only"),
+        (lambda r, t: ["--robots", "auto", "--out", t / "e"], 2, "it has [[robots]]"),
+    ],
+    ids=["unknown --controls id", "--controls without an id", "another method", "auto with [[robots]]"],
+)
+def test_localize_refuses_in_one_line_and_writes_nothing(tmp_path, stand_in, args, code, message):
+    run = tmp_path / "run"
+    assert invoke("simulate", TWO, *_two(tmp_path), "--duration", "1", "--out", run).exit_code == 0
+    res = invoke("localize", TWO, run / "frames.csv", *args(run, tmp_path))
+    assert res.exit_code == code, res.output
+    assert len(res.stderr.splitlines()) == 1 and message in res.stderr
+    assert not (tmp_path / "e").exists()
+    if code == 1:
+        assert "'r9' is no robot of the config (robots: r1, r2)" in res.stderr
