@@ -1,0 +1,760 @@
+"""Several robots on one floor: superposed readings, each robot's mass estimated online, births and deaths.
+
+The readings of several robots **sum**: z = sum_i m_i u(x_i) + noise, u(x) the readings per kg of a robot
+at pose x (``unit_loads`` = wheel loads per kg; the payload sits at the centre of mass, so the wheel loads
+are linear in the mass).
+
+The scheme (a factored, Rao-Blackwellized particle filter):
+
+* **one particle cloud per robot** (D = 3 with known controls, 5 without), so the cost grows linearly with
+  the number of robots, not exponentially as a joint cloud's would;
+* each cloud's **support**: the sensors its robot reads above ``SUPPORT_TOL`` sigma anywhere in the cloud.
+  A robot's update uses only its support (the other sensors' terms are the same for all its particles);
+  robots whose supports overlap form a **group**;
+* within a group the update is a **block Gauss-Seidel sweep** conditioned on the others: robot i weighs
+  its particles against z minus the others' expected contributions, the others' spread (their clouds'
+  per-sensor variance of m u, mass uncertainty included) added to the sensor noise, robot after robot,
+  ``SWEEPS`` times, each sweep from the same prior weights.  Robots apart (disjoint supports) are updated
+  exactly as single-robot filters; robots sharing panels are coupled through the shared sensors;
+* the **mass** of each robot is a scalar Gaussian (mean, variance) per track, marginalized analytically per
+  particle (readings are linear in it given the pose): particle p's weight is the Gaussian marginal
+  likelihood with m integrated out, its mass posterior follows in closed form, and the track's mass is
+  the weighted mixture moment-matched (one Gaussian).  A known mass (``payload=None``) has variance 0.  A
+  payload change is a jump: a mass innovation beyond ``JUMP_SIGMAS`` opens the variance to the payload's
+  range for that frame; between jumps the mass follows a slow random walk (``MASS_RANDOM_WALK``);
+* the tiled floor's readings come from each particle's pedestal pushes f (N, nu) on the few pedestals
+  the cloud loads and the columns B (s, nu) mapping them to the support's sensors, so every quadratic form
+  costs nu^2 per particle, not the floor's sensor count.
+
+``localize_many`` runs known robots (controls or none; identities fixed by the controls, resolved at the
+start by competing assignments of the clouds found to the robots); ``localize_auto`` runs robots of one
+type that are put down and lifted off (births from the residual load, deaths when a track explains the
+readings worse than no robot).
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from floorloc.errors import FloorlocError, quote
+from floorloc.evaluation import frame_intervals
+from floorloc.filters.initialization import UniformInitializer, robot_bounds
+from floorloc.filters.models import JACOBIAN_STEP, FloorMeasurement
+from floorloc.filters.particle import ParticleFilter, weighted_mean_cov
+from floorloc.filters.resampling import effective_sample_size, resampler
+from floorloc.robot import GRAVITY, wrap_angle
+
+log = logging.getLogger(__name__)
+
+#: A sensor is in a cloud's support when some particle's robot reads more than this many sigma there.
+SUPPORT_TOL = 0.01
+#: Gauss-Seidel sweeps of a group of robots whose supports overlap.
+SWEEPS = 2
+#: Random walk of a robot's mass between payload changes [kg / sqrt(s)].
+MASS_RANDOM_WALK = 0.002
+#: A mass innovation beyond this many sigma is a payload change: the mass variance opens to the range.
+JUMP_SIGMAS = 6.0
+#: Identity hypotheses (assignments of the clouds found at the start to the robots) this many nats below the
+#: best are dropped; with more robots than ``MAX_HYPOTHESIS_ROBOTS`` only the first assignment is run.
+HYPOTHESIS_MARGIN = 20.0
+MAX_HYPOTHESIS_ROBOTS = 3
+#: Births: the residual load of the load cells exceeds this fraction of a robot's weight for BIRTH_FRAMES.
+BIRTH_FRACTION = 0.5
+BIRTH_FRAMES = 2
+#: Deaths: a track whose support is explained better without it for DEATH_FRAMES frames is dropped.
+DEATH_FRAMES = 2
+#: The global search's position spread around the residual centre of pressure [m].
+START_SPREAD = 0.01
+#: Lost: a track's best particle's chi-square over its support exceeds S + LOST_SIGMAS sqrt(2 S) + LOST_MARGIN
+#: for LOST_FRAMES frames in a row: its cloud is searched for again on the residual.
+LOST_SIGMAS = 8.0
+LOST_MARGIN = 20.0
+LOST_FRAMES = 3
+
+
+# ---------------------------------------------------------------------- what the caller gives and gets
+
+
+@dataclass(frozen=True)
+class RobotSpec:
+    """One robot: id, wheels (W, 2) [m] body frame, unit_loads (W,) [N/kg] (wheel loads per kg of the robot's
+    total mass), mass [kg] without payload, payload (min, max) [kg] of an unknown extra mass at the centre of
+    mass (None: the mass is known and used as given)."""
+
+    id: str
+    wheels: np.ndarray
+    unit_loads: np.ndarray
+    mass: float
+    payload: tuple[float, float] | None = None
+
+    def __post_init__(self):
+        object.__setattr__(self, "wheels", np.asarray(self.wheels, dtype=float).reshape(-1, 2))
+        object.__setattr__(self, "unit_loads", np.asarray(self.unit_loads, dtype=float).ravel())
+        if len(self.wheels) != len(self.unit_loads) or len(self.wheels) < 1:
+            raise FloorlocError(
+                f"robot {quote(self.id)}: {len(self.wheels)} wheels but {len(self.unit_loads)} unit loads"
+            )
+        if not (math.isfinite(self.mass) and self.mass > 0):
+            raise FloorlocError(f"robot {quote(self.id)}: mass must be > 0 kg (got {self.mass:g})")
+        if self.payload is not None:
+            lo, hi = (float(v) for v in self.payload)
+            if not (math.isfinite(lo) and math.isfinite(hi)) or lo > hi:
+                raise FloorlocError(f"robot {quote(self.id)}: payload range [{lo:g}, {hi:g}] kg has min > max")
+            if self.mass + lo <= 0:
+                raise FloorlocError(f"robot {quote(self.id)}: mass + payload min must be > 0 kg")
+            object.__setattr__(self, "payload", (lo, hi))
+
+    @classmethod
+    def from_model(cls, robot, id: str, payload: tuple[float, float] | None = None) -> RobotSpec:
+        """From a ``robot.RobotModel`` (wheels (W, 2), loads (W,) [N]): its mass is sum(loads) / g."""
+        loads = np.asarray(robot.loads, dtype=float)
+        mass = float(loads.sum()) / GRAVITY
+        return cls(id, np.asarray(robot.wheels, dtype=float), loads / mass, mass, payload)
+
+    @property
+    def mass_range(self) -> tuple[float, float]:
+        """(lowest, highest) total mass [kg]."""
+        if self.payload is None:
+            return (self.mass, self.mass)
+        return (self.mass + self.payload[0], self.mass + self.payload[1])
+
+    @property
+    def center_of_mass(self) -> np.ndarray:
+        """(2,) [m] body frame: the wheel loads' centroid."""
+        return self.unit_loads @ self.wheels / self.unit_loads.sum()
+
+    @property
+    def reach(self) -> float:
+        """Largest distance of a wheel from the body origin [m]."""
+        return float(np.hypot(*self.wheels.T).max())
+
+    def same_type(self, other: RobotSpec) -> bool:
+        return (
+            self.wheels.shape == other.wheels.shape
+            and np.allclose(self.wheels, other.wheels)
+            and np.allclose(self.unit_loads, other.unit_loads)
+        )
+
+
+@dataclass(frozen=True)
+class TrackResult:
+    """One robot's (or track's) estimates over its frames: t (T,) [s]; poses (T, 3) [m, m, rad]; cov (T, 3, 3);
+    mass (T,) and mass_std (T,) [kg], the total mass (robot and payload)."""
+
+    t: np.ndarray
+    poses: np.ndarray
+    cov: np.ndarray
+    mass: np.ndarray
+    mass_std: np.ndarray
+
+
+class RobotMeasurement(FloorMeasurement):
+    """``FloorMeasurement`` for one robot of a ``RobotSpec`` at a given total mass [kg] (the floor's own robot
+    plays no part): the single-robot measurement model the global search and the joint PCRB use."""
+
+    def __init__(self, floor, spec: RobotSpec, mass: float, noise_std=None, outlier_prob: float = 0.0):
+        self.floor = floor
+        self.noise_std = np.asarray(floor.noise_std if noise_std is None else noise_std, dtype=float)
+        self.inv_var = 1.0 / self.noise_std**2
+        self.top_k = None
+        self.outlier_prob = outlier_prob
+        self.outlier_scale = 1000.0
+        self.jacobian_step = np.asarray(JACOBIAN_STEP, dtype=float)
+        self._field, self._wheels, self._loads = floor.field, spec.wheels, mass * spec.unit_loads
+
+
+def expected_readings(floor, robots, poses: dict, masses: dict | None = None) -> np.ndarray:
+    """The noise-free readings (T, S) [N] of several robots: the sum of each robot's m_i(t) u(x_i(t)).
+
+    robots: ``RobotSpec`` list; poses: id -> (T, 3) [m, m, rad], NaN rows where the robot is not on the floor
+    (it then adds nothing); masses: id -> (T,) total mass [kg] (default each robot's ``mass``).
+    FloorlocError naming the robot and frame where a wheel is off the floor.
+    """
+    masses = masses or {}
+    total = None
+    for r in robots:
+        p = np.asarray(poses[r.id], dtype=float).reshape(-1, 3)
+        m = np.broadcast_to(np.asarray(masses.get(r.id, r.mass), dtype=float), (len(p),))
+        here = np.isfinite(p).all(axis=1)
+        u = np.zeros((len(p), len(floor.sensor_ids)))
+        if here.any():
+            u[here] = floor.field.pose_readings(p[here], r.wheels, r.unit_loads)
+        bad = np.flatnonzero(~np.isfinite(u).all(axis=1))
+        if bad.size:
+            raise FloorlocError(f"robot {quote(r.id)}: a wheel is off the floor at frame {int(bad[0])}")
+        total = m[:, None] * u if total is None else total + m[:, None] * u
+    return total
+
+
+# ---------------------------------------------------------------------- readings as pushes x columns
+
+
+def _basis(field, poses: np.ndarray, wheels: np.ndarray, unit_loads: np.ndarray, cut: float):
+    """The readings per kg of a cloud, factored: F (N, nu) pushes [N/kg] on the union of loaded pedestals,
+    B (s, nu) the sensors' readings per unit push, sensors (s,) their indices, ok (N,) bool (all wheels on the
+    floor).  U = F @ B.T (N, s) are the readings per kg on those sensors; elsewhere they are below ``cut``.
+
+    A single plate has no pedestals: F are the readings per kg themselves and B the identity.
+    """
+    from floorloc.plate.tiled.field import TiledField
+    from floorloc.plate.tiled.kernels import _pose_pushes
+
+    poses = np.ascontiguousarray(poses[:, :3], dtype=float)
+    wheels = np.ascontiguousarray(wheels, dtype=float)
+    unit_loads = np.ascontiguousarray(unit_loads, dtype=float)
+    n = len(poses)
+    if not isinstance(field, TiledField):
+        F = field.pose_readings(poses, wheels, unit_loads)
+        ok = np.isfinite(F).all(axis=1)
+        F[~ok] = 0.0
+        return F, np.eye(F.shape[1]), np.arange(F.shape[1]), ok
+    width = wheels.shape[0] * field.panel_peds.shape[1]
+    peds = np.empty((n, width), dtype=np.int64)
+    pushes = np.empty((n, width))
+    counts = np.empty(n, dtype=np.int64)
+    _pose_pushes(poses, wheels, unit_loads, field._geometry, peds, pushes, counts)
+    ok = counts >= 0
+    valid = np.arange(width)[None, :] < counts[:, None]
+    used = peds[valid]
+    union = np.unique(used)
+    nu = len(union)
+    slot = np.searchsorted(union, used)
+    rows = np.nonzero(valid)[0]
+    F = np.bincount(rows * nu + slot, weights=pushes[valid], minlength=n * nu).reshape(n, nu)
+    indptr, rws, vals = field._likelihood_columns(cut)
+    parts = [(rws[indptr[p] : indptr[p + 1]], vals[indptr[p] : indptr[p + 1]]) for p in union]
+    sensors = np.unique(np.concatenate([r for r, _ in parts])) if parts else np.zeros(0, dtype=np.int64)
+    B = np.zeros((len(sensors), nu))
+    for u, (r, v) in enumerate(parts):
+        B[np.searchsorted(sensors, r), u] = v
+    return F, B, sensors, ok
+
+
+# ---------------------------------------------------------------------- one robot's cloud
+
+
+@dataclass
+class _Track:
+    """One robot's cloud and mass, and what this frame computed of it."""
+
+    id: str
+    spec: RobotSpec
+    motion: object
+    particles: np.ndarray
+    log_w: np.ndarray
+    mass: float
+    mass_var: float
+    born: int = 0
+    lost_frames: int = 0
+    dead_frames: int = 0
+    # this frame:
+    F: np.ndarray | None = None
+    B: np.ndarray | None = None
+    sensors: np.ndarray | None = None
+    ok: np.ndarray | None = None
+    prior_log_w: np.ndarray | None = None
+    prior_mass: tuple[float, float] = (0.0, 0.0)
+    contrib_mean: np.ndarray | None = None  # (S,) expected readings of this robot [N]
+    contrib_var: np.ndarray | None = None  # (S,) their variance [N^2]
+    chi2: float = 0.0
+    history: list = field(default_factory=list)
+
+    def copy(self) -> _Track:
+        return _Track(
+            self.id, self.spec, self.motion, self.particles.copy(), self.log_w.copy(), self.mass, self.mass_var,
+            self.born,
+        )  # fmt: skip
+
+    def weights(self, log_w=None) -> np.ndarray:
+        lw = self.log_w if log_w is None else log_w
+        m = np.max(lw)
+        if not np.isfinite(m):
+            return np.full(len(lw), 1.0 / len(lw))
+        w = np.exp(lw - m)
+        return w / w.sum()
+
+    def moments(self, n_sensors: int, w: np.ndarray | None = None) -> None:
+        """contrib_mean, contrib_var (S,) from the cloud's weights w (N,) (default its own) and its mass."""
+        w = self.weights() if w is None else w
+        fbar = w @ self.F
+        dev = self.F - fbar
+        cf = dev.T @ (dev * w[:, None])
+        ubar = self.B @ fbar
+        var_u = np.einsum("si,ij,sj->s", self.B, cf, self.B)
+        mean = np.zeros(n_sensors)
+        var = np.zeros(n_sensors)
+        mean[self.sensors] = self.mass * ubar
+        var[self.sensors] = self.mass**2 * var_u + self.mass_var * (var_u + ubar**2)
+        self.contrib_mean, self.contrib_var = mean, var
+
+
+@dataclass(frozen=True)
+class _Update:
+    log_w: np.ndarray
+    mass: float
+    mass_var: float
+    log_evidence: float
+    chi2: float
+
+
+def _weigh(track: _Track, y: np.ndarray, var: np.ndarray, mass: float, mass_var: float) -> tuple:
+    """Per-particle quantities of the mass-marginal Gaussian likelihood of y (s,) on the track's sensors with
+    per-sensor variance var (s,), mass prior N(mass, mass_var): -> (ll (N,), mass posterior mean (N,),
+    variance (N,), a (N,), b (N,)) with a = u' W u, b = u' W (y - mass u)."""
+    wt = 1.0 / var
+    G = track.B.T @ (track.B * wt[:, None])
+    g = track.B.T @ (wt * y)
+    Y = float(y @ (wt * y))
+    F = track.F
+    a = np.einsum("ni,ni->n", F @ G, F)
+    c = F @ g
+    b = c - mass * a
+    q = Y - 2.0 * mass * c + mass * mass * a
+    denom = 1.0 + mass_var * a
+    ll = -0.5 * (q - mass_var * b * b / denom) - 0.5 * np.log(denom)
+    ll = np.where(track.ok, ll, -np.inf)
+    m_post = mass + mass_var * b / denom
+    v_post = mass_var / denom
+    return ll, m_post, v_post, a, b, q
+
+
+def _update(track: _Track, z: np.ndarray, noise_var: np.ndarray, others: list[_Track]) -> _Update:
+    """Weigh the track's propagated cloud against z (S,) minus the others' expected contributions."""
+    s = track.sensors
+    y = z[s] - sum((o.contrib_mean[s] for o in others), np.zeros(len(s)))
+    var = noise_var[s] + sum((o.contrib_var[s] for o in others), np.zeros(len(s)))
+    finite = np.isfinite(y)
+    y, var = np.where(finite, y, 0.0), np.where(finite, var, np.inf)
+    mass, mass_var = track.prior_mass
+    w0 = track.weights(track.prior_log_w)
+    ll, m_post, v_post, a, b, q = _weigh(track, y, var, mass, mass_var)
+    lo, hi = track.spec.mass_range
+    if hi > lo:  # a payload change: the frame's mass innovation far beyond its spread
+        a_bar, b_bar = float(w0 @ a), float(w0 @ b)
+        if a_bar > 0:
+            innovation = b_bar / a_bar
+            if innovation**2 > JUMP_SIGMAS**2 * (mass_var + 1.0 / a_bar):
+                mass_var = max(mass_var, ((hi - lo) / 2.0) ** 2 + innovation**2)
+                ll, m_post, v_post, a, b, q = _weigh(track, y, var, mass, mass_var)
+    lw = track.prior_log_w + ll
+    top = np.max(lw)
+    if not np.isfinite(top):
+        return _Update(track.prior_log_w.copy(), mass, mass_var, -np.inf, np.inf)
+    w = np.exp(lw - top)
+    evidence = float(top + np.log(w.sum()))
+    w /= w.sum()
+    m = float(w @ m_post)
+    v = float(w @ (v_post + (m_post - m) ** 2))
+    if hi > lo:
+        m = min(max(m, lo), hi)
+    best = int(np.argmax(ll))
+    return _Update(lw, m, v, evidence, float(q[best]) if np.isfinite(q[best]) else np.inf)
+
+
+def _groups(tracks: list[_Track], n_sensors: int) -> list[list[int]]:
+    """Indices of the tracks in each group: tracks whose supports share a sensor, transitively."""
+    owner = np.full(n_sensors, -1)
+    parent = list(range(len(tracks)))
+
+    def find(i):
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    for i, t in enumerate(tracks):
+        for j in np.unique(owner[t.sensors]):
+            if j >= 0:
+                parent[find(int(j))] = find(i)
+        owner[t.sensors] = i
+    out: dict[int, list[int]] = {}
+    for i in range(len(tracks)):
+        out.setdefault(find(i), []).append(i)
+    return list(out.values())
+
+
+# ---------------------------------------------------------------------- the filter
+
+
+class MultiRobotFilter:
+    """Factored Rao-Blackwellized particle filter over the tracks it holds (module docstring).
+
+    floor: the ``Floor``; n_particles per track; rng: every draw; resampling, resample_threshold: as the
+    single-robot filter's.  ``step(controls, z, dt)`` advances every track one frame; the caller adds and
+    removes tracks (``add_track``, ``tracks``).
+    """
+
+    def __init__(self, floor, n_particles: int, rng: np.random.Generator, resampling="systematic",
+                 resample_threshold=0.5, sweeps: int = SWEEPS):  # fmt: skip
+        self.floor = floor
+        self.field = floor.field
+        self.n = int(n_particles)
+        self.rng = rng
+        self.resample = resampler(resampling)
+        self.resample_threshold = resample_threshold
+        self.sweeps = sweeps
+        self.noise_var = floor.noise_std**2
+        self.n_sensors = len(self.noise_var)
+        self.tracks: list[_Track] = []
+        self.log_evidence = 0.0  # sum of the frames' predictive log densities (identity hypotheses)
+
+    def cut(self, spec: RobotSpec) -> float:
+        """Column entries [N per N] below which a robot's readings stay under SUPPORT_TOL sigma."""
+        return SUPPORT_TOL * float(np.sqrt(self.noise_var.min())) / (spec.mass_range[1] * GRAVITY)
+
+    def copy(self) -> MultiRobotFilter:
+        other = MultiRobotFilter.__new__(MultiRobotFilter)
+        other.__dict__.update(self.__dict__)
+        other.tracks = [t.copy() for t in self.tracks]
+        for new, old in zip(other.tracks, self.tracks):
+            new.history = list(old.history)
+        return other
+
+    def add_track(self, track: _Track) -> None:
+        self.tracks.append(track)
+
+    def residual(self, z: np.ndarray, skip: _Track | None = None) -> np.ndarray:
+        """z (S,) minus every track's expected contribution (last computed), but ``skip``'s."""
+        r = np.array(z, dtype=float)
+        for t in self.tracks:
+            if t is not skip and t.contrib_mean is not None:
+                r -= t.contrib_mean
+        return r
+
+    def prepare(self, track: _Track) -> None:
+        """Basis and moments of a track's current cloud (after a birth, or before a step's update)."""
+        track.F, track.B, track.sensors, track.ok = _basis(
+            self.field, track.particles, track.spec.wheels, track.spec.unit_loads, self.cut(track.spec)
+        )
+        track.moments(self.n_sensors)
+
+    def step(self, controls: dict, z: np.ndarray, dt: float) -> None:
+        """One frame: propagate each track (its control controls[id] or None), update by groups, resample."""
+        z = np.asarray(z, dtype=float)
+        for t in self.tracks:
+            t.particles = t.motion.propagate(t.particles, controls.get(t.id), dt, self.rng)
+            t.prior_log_w = t.log_w
+            t.prior_mass = (t.mass, t.mass_var + (MASS_RANDOM_WALK**2 * dt if t.spec.payload is not None else 0.0))
+            t.mass, t.mass_var = t.prior_mass
+            self.prepare(t)
+        self.log_evidence += self._predictive(z)
+        for group in _groups(self.tracks, self.n_sensors):
+            members = [self.tracks[i] for i in group]
+            sweeps = 1 if len(members) == 1 else self.sweeps
+            for _ in range(sweeps):
+                for t in members:
+                    up = _update(t, z, self.noise_var, [o for o in members if o is not t])
+                    t.log_w, t.mass, t.mass_var, t.chi2 = up.log_w, up.mass, up.mass_var, up.chi2
+                    t.moments(self.n_sensors)
+        for t in self.tracks:
+            w = t.weights()
+            if effective_sample_size(w) < self.resample_threshold * self.n:
+                idx = self.resample(w, self.rng)
+                t.particles, t.log_w = t.particles[idx], np.zeros(self.n)
+                t.F, t.ok = t.F[idx], t.ok[idx]
+
+    def _predictive(self, z: np.ndarray) -> float:
+        """log N(z; sum of the tracks' expected readings, noise + their spread), over the finite readings."""
+        mean = np.zeros(self.n_sensors)
+        var = self.noise_var.copy()
+        for t in self.tracks:
+            mean += t.contrib_mean
+            var += t.contrib_var
+        ok = np.isfinite(z)
+        r = z[ok] - mean[ok]
+        return float(-0.5 * np.sum(r * r / var[ok] + np.log(var[ok])))
+
+    def estimate(self, track: _Track) -> tuple[np.ndarray, np.ndarray]:
+        """(mean (3,), cov (3, 3)) of a track's pose."""
+        mean, cov = weighted_mean_cov(track.particles, track.weights(), track.motion.angular_columns)
+        mean[2] = float(wrap_angle(mean[2]))
+        return mean[:3], cov[:3, :3]
+
+    def record(self, t_k: float) -> None:
+        for t in self.tracks:
+            mean, cov = self.estimate(t)
+            t.history.append((t_k, mean, cov, t.mass, math.sqrt(max(t.mass_var, 0.0))))
+
+    # ------------------------------------------------------------------ the global search
+
+    def search(self, spec: RobotSpec, motion, z_residual: np.ndarray, track_id: str, frame: int) -> _Track | None:
+        """A new track for ``spec`` from residual readings (S,): positions around the residual's centre of
+        pressure, headings uniform, annealed to the likelihood (the single-robot filter's start).  None when
+        the residual carries no load the load cells see."""
+        lo, hi = spec.mass_range
+        mass = 0.5 * (lo + hi)
+        total = _cell_total(self.floor, z_residual)
+        if hi > lo and total is not None:
+            mass = min(max(total / GRAVITY, lo), hi)
+        meas = RobotMeasurement(self.floor, spec, mass, outlier_prob=1e-3)
+        init = _ResidualStart(
+            robot_bounds(self.floor), motion.state_dim, *_speed_bounds(motion), floor=self.floor, spec=spec
+        )
+        if init.center(z_residual) is None:
+            return None
+        pf = ParticleFilter(motion, meas, init, self.n, self.rng, anneal=True)
+        pf.step(None, z_residual, 0.0)
+        var = ((hi - lo) / 2.0) ** 2 if hi > lo else 0.0
+        track = _Track(track_id, spec, motion, pf.particles, pf.log_weights, mass, var, born=frame)
+        self.prepare(track)
+        return track
+
+
+def _speed_bounds(motion) -> tuple[float, float]:
+    return (getattr(motion, "max_speed", 1.0), getattr(motion, "max_yaw_rate", 1.0))
+
+
+def _cell_total(floor, z: np.ndarray) -> float | None:
+    """The load cells' total [N] of readings z (S,) when statics are exact, else None."""
+    if not floor.statics_exact:
+        return None
+    r = np.asarray(z, dtype=float)[floor.load_cells]
+    return float(np.nansum(r))
+
+
+@dataclass(frozen=True)
+class _ResidualStart(UniformInitializer):
+    """Positions drawn around the residual's centre of pressure near its most loaded cell, headings uniform
+    (``initialization.PressureCenterInitializer`` for a ``RobotSpec`` and residual readings)."""
+
+    floor: object = None
+    spec: RobotSpec = None
+    spread: float = START_SPREAD
+
+    def center(self, z) -> np.ndarray | None:
+        fl = self.floor
+        if not fl.statics_exact:
+            return None
+        r = np.asarray(z, dtype=float)[fl.load_cells]
+        if not np.isfinite(r).any():
+            return None
+        pos = fl.load_cell_positions
+        if fl.cfg.floor is not None:
+            side = np.asarray(fl.cfg.plate.size, dtype=float)
+            gap = np.abs(pos - pos[int(np.nanargmax(r))]) - self.spec.reach
+            near = (gap <= side).all(axis=1)
+            r, pos = r[near], pos[near]
+        r = np.where(np.isfinite(r), r, 0.0)
+        total = r.sum()
+        if not total > 0:
+            return None
+        return r @ pos / total
+
+    def sample(self, n: int, z, rng: np.random.Generator):
+        cop = self.center(z)
+        if cop is None:
+            return super().sample(n, z, rng)
+        th = rng.uniform(0.0, 2 * np.pi, n)
+        cx, cy = self.spec.center_of_mass
+        c, s = np.cos(th), np.sin(th)
+        eps = rng.standard_normal((n, 2)) * self.spread
+        pose = np.column_stack([cop[0] - (c * cx - s * cy) + eps[:, 0], cop[1] - (s * cx + c * cy) + eps[:, 1], th])
+        log_q = -0.5 * np.sum(eps**2, axis=1) / self.spread**2
+        return np.hstack([pose, self._draw_rest(n, rng)]), -log_q
+
+
+# ---------------------------------------------------------------------- running a recording
+
+
+def _check_inputs(floor, t, frames) -> tuple[np.ndarray, np.ndarray]:
+    t = np.asarray(t, dtype=float).ravel()
+    frames = np.asarray(frames, dtype=float)
+    if len(t) == 0:
+        raise FloorlocError("the recording has no frames")
+    if frames.shape != (len(t), len(floor.sensor_ids)):
+        raise FloorlocError(
+            f"frames: shape {frames.shape}, expected ({len(t)}, {len(floor.sensor_ids)}) (frames x sensors)"
+        )
+    return t, frames
+
+
+def _results(tracks_history: dict[str, list]) -> dict[str, TrackResult]:
+    out = {}
+    for tid, rows in tracks_history.items():
+        if not rows:
+            continue
+        t = np.array([r[0] for r in rows])
+        out[tid] = TrackResult(
+            t,
+            np.array([r[1] for r in rows]).reshape(-1, 3),
+            np.array([r[2] for r in rows]).reshape(-1, 3, 3),
+            np.array([r[3] for r in rows]),
+            np.array([r[4] for r in rows]),
+        )
+    return out
+
+
+def _filter_settings(floor, options) -> dict:
+    fc = floor.cfg.filter
+    return {
+        "n_particles": options.particles or fc.particles,
+        "resampling": options.resampling or fc.resampling,
+        "resample_threshold": options.resample_threshold or fc.resample_threshold,
+    }
+
+
+def localize_many(floor, robots, t, frames, controls: dict, options, rng: np.random.Generator) -> dict:
+    """Localize several known robots over a recording; their readings sum.
+
+    floor: the ``Floor``; robots: ``RobotSpec`` list (ids unique); t (T,) [s]; frames (T, S) [N] in the
+    config's sensor order; controls: id -> (T, 2) [m/s, rad/s] per frame, or None (or absent) for a robot
+    without (no-controls motion, velocities in its state); options: ``localization.Options`` (particles per
+    robot, motion noise); rng: every draw.
+    -> id -> ``TrackResult`` over every frame.  A robot whose payload is a range has its mass estimated.
+
+    The robots are found at the first frame one after another on the residual readings; which cloud is which
+    robot is settled by competing assignments (those of robots of one type, for at most
+    ``MAX_HYPOTHESIS_ROBOTS`` robots), the one the readings and the controls explain best kept.
+    """
+    from floorloc.localization import motion_model
+
+    t, frames = _check_inputs(floor, t, frames)
+    robots = list(robots)
+    ids = [r.id for r in robots]
+    if not robots:
+        raise FloorlocError("no robots given")
+    dup = sorted({i for i in ids if ids.count(i) > 1})
+    if dup:
+        raise FloorlocError(f"robot id {quote(dup[0])} is given to more than one robot")
+    controls = dict(controls or {})
+    for key, u in controls.items():
+        if key not in ids:
+            raise FloorlocError(f"controls for {quote(key)}: no robot has that id (robots: {', '.join(ids)})")
+        if u is not None and np.shape(u) != (len(t), 2):
+            raise FloorlocError(f"controls for {quote(key)}: shape {np.shape(u)}, expected ({len(t)}, 2)")
+    controls = {k: (None if u is None else np.asarray(u, dtype=float)) for k, u in controls.items()}
+    motions = {r.id: motion_model(floor, options, controls.get(r.id) is not None) for r in robots}
+    mf = MultiRobotFilter(floor, rng=rng, **_filter_settings(floor, options))
+    # Frame 0: find each robot on what the ones found before leave.
+    for r in robots:
+        tr = mf.search(r, motions[r.id], mf.residual(frames[0]), r.id, 0)
+        if tr is None:
+            raise FloorlocError(f"robot {quote(r.id)}: the first frame carries no load for it")
+        mf.add_track(tr)
+    hypotheses = [mf]
+    same = [[j for j, o in enumerate(robots) if o.same_type(r)] for r in robots]
+    if 1 < len(robots) <= MAX_HYPOTHESIS_ROBOTS:
+        for perm in itertools.permutations(range(len(robots))):
+            if list(perm) == list(range(len(robots))) or any(perm[i] not in same[i] for i in range(len(robots))):
+                continue
+            h = mf.copy()
+            for i, j in enumerate(perm):  # robot i takes the cloud found for robot j
+                src = mf.tracks[j]
+                h.tracks[i].particles = _retype(src.particles, motions[robots[i].id].state_dim)
+                h.tracks[i].log_w = src.log_w.copy()
+                h.prepare(h.tracks[i])
+            hypotheses.append(h)
+    for h in hypotheses:
+        h.record(float(t[0]))
+    dts = frame_intervals(t)
+    for k in range(1, len(t)):
+        u = {i: (None if controls.get(i) is None else controls[i][k]) for i in ids}
+        for h in hypotheses:
+            h.step(u, frames[k], float(dts[k]))
+            _recover_lost(h, frames[k], motions, k)
+            h.record(float(t[k]))
+        if len(hypotheses) > 1:
+            best = max(h.log_evidence for h in hypotheses)
+            hypotheses = [h for h in hypotheses if h.log_evidence > best - HYPOTHESIS_MARGIN]
+    best = max(hypotheses, key=lambda h: h.log_evidence)
+    return _results({tr.id: tr.history for tr in best.tracks})
+
+
+def _retype(x: np.ndarray, state_dim: int) -> np.ndarray:
+    if x.shape[1] == state_dim:
+        return x.copy()
+    out = np.zeros((len(x), state_dim))
+    d = min(state_dim, x.shape[1])
+    out[:, :d] = x[:, :d]
+    return out
+
+
+def _lost(track: _Track) -> bool:
+    s = len(track.sensors)
+    return track.chi2 > s + LOST_SIGMAS * math.sqrt(2.0 * s) + LOST_MARGIN
+
+
+def _recover_lost(mf: MultiRobotFilter, z: np.ndarray, motions: dict, frame: int) -> None:
+    """Search again for a track lost LOST_FRAMES frames in a row; adopt the new cloud if it fits better."""
+    for i, tr in enumerate(mf.tracks):
+        tr.lost_frames = tr.lost_frames + 1 if _lost(tr) else 0
+        if tr.lost_frames < LOST_FRAMES:
+            continue
+        tr.lost_frames = 0
+        new = mf.search(tr.spec, motions[tr.id] if motions else tr.motion, mf.residual(z, skip=tr), tr.id, tr.born)
+        if new is None:
+            continue
+        new.history = tr.history
+        log.info("track %s lost (chi-square %.3g): searched again", tr.id, tr.chi2)
+        mf.tracks[i] = new
+
+
+def localize_auto(floor, robot: RobotSpec, t, frames, options, rng: np.random.Generator) -> dict:
+    """Track robots of one type put down and lifted off at unknown times, identities unknown, no controls.
+
+    robot: the type (its id unused); t (T,), frames (T, S) as ``localize_many``.
+    -> "track0", "track1", ... (in order of birth) -> ``TrackResult`` over the track's lifetime.
+
+    Births: the load cells' residual load (readings minus the tracks' expected ones) above BIRTH_FRACTION of
+    the robot's weight for BIRTH_FRAMES frames starts a track by the global search on the residual (as many as
+    the residual weighs robots).  Deaths: a track whose support the readings explain better without it for
+    DEATH_FRAMES frames is ended.  A floor whose supports are not all load cells cannot weigh the residual:
+    FloorlocError.
+    """
+    from floorloc.localization import motion_model
+
+    t, frames = _check_inputs(floor, t, frames)
+    if not floor.statics_exact:
+        raise FloorlocError("--robots auto needs a floor whose every support is a load cell (births are weighed)")
+    motion = motion_model(floor, options, False)
+    mf = MultiRobotFilter(floor, rng=rng, **_filter_settings(floor, options))
+    weight = robot.mass_range[0] * GRAVITY
+    histories: dict[str, list] = {}
+    counter = itertools.count()
+    pending = 0
+    dts = frame_intervals(t)
+    for k in range(len(t)):
+        z = frames[k]
+        if mf.tracks:
+            mf.step({}, z, float(dts[k]))
+            _deaths(mf, z, histories)
+            _recover_lost(mf, z, {}, k)
+        residual_load = _cell_total(floor, mf.residual(z))
+        pending = pending + 1 if residual_load > BIRTH_FRACTION * weight else 0
+        if pending >= BIRTH_FRAMES or (k == 0 and pending):
+            for _ in range(max(1, int(round(residual_load / weight)))):
+                tid = f"track{next(counter)}"
+                tr = mf.search(robot, motion, mf.residual(z), tid, k)
+                if tr is None:
+                    break
+                mf.add_track(tr)
+                log.info("frame %d: %s born", k, tid)
+            pending = 0
+        mf.record(float(t[k]))
+    for tr in mf.tracks:
+        histories[tr.id] = tr.history
+    return _results(dict(sorted(histories.items(), key=lambda kv: int(kv[0][5:]))))
+
+
+def _deaths(mf: MultiRobotFilter, z: np.ndarray, histories: dict) -> None:
+    """End the tracks whose support is explained better without them (DEATH_FRAMES in a row)."""
+    keep = []
+    for tr in mf.tracks:
+        s = tr.sensors
+        y = mf.residual(z, skip=tr)[s]
+        var = mf.noise_var[s] + sum((o.contrib_var[s] for o in mf.tracks if o is not tr), np.zeros(len(s)))
+        ok = np.isfinite(y)
+        with_ = np.sum((y[ok] - tr.contrib_mean[s][ok]) ** 2 / var[ok])
+        without = np.sum(y[ok] ** 2 / var[ok])
+        tr.dead_frames = tr.dead_frames + 1 if without < with_ else 0
+        if tr.dead_frames >= DEATH_FRAMES:
+            log.info("%s ended", tr.id)
+            histories[tr.id] = tr.history[: len(tr.history) - (DEATH_FRAMES - 1)]
+            continue
+        keep.append(tr)
+    mf.tracks = keep
