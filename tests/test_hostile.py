@@ -495,12 +495,69 @@ INPUT_CASES = {
         1,
         "tag_height 2 m must be below the camera (1 m above the floor)",
     ),
+    "robots: two with one id": (
+        lambda t, r: ["simulate", _two_robots_with(t, 'id = "r2"', 'id = "r1"'), "--out", t / "s"],
+        1,
+        "robots[1].id: 'r1' used twice (robots[0])",
+    ),
+    "robots: a payload range with min > max": (
+        lambda t, r: [
+            "simulate",
+            _two_robots_with(t, "payload = [0.0, 10.0]", "payload = [10.0, 2.0]"),
+            "--out",
+            t / "s",
+        ],
+        1,
+        "robots[1].payload: min 10 kg is above max 2 kg",
+    ),
+    "robots: a --controls id that is no robot": (
+        lambda t, r: [
+            "localize",
+            EXAMPLES / "two_robots.toml",
+            r / "frames.csv",
+            "--controls",
+            f"r9={r / 'controls.csv'}",
+            "--out",
+            t / "est",
+        ],
+        1,
+        "--controls r9=",
+    ),
+    "robots: overlapping start poses": (
+        lambda t, r: [
+            "simulate",
+            EXAMPLES / "two_robots.toml",
+            "--trajectory",
+            f"r1=waypoints:{_waypoints(t, 'a.csv', '0.5,0.5', '1.2,0.5')}",
+            "--trajectory",
+            f"r2=waypoints:{_waypoints(t, 'b.csv', '0.6,0.5', '0.6,1.2')}",
+            "--out",
+            t / "s",
+        ],
+        1,
+        "robots 'r1' and 'r2': start poses overlap",
+    ),
     "fake-board: an event too large": (
         lambda t, r: ["fake-board", SIM, "--robot", "none", "--events", "1 garbage 1000000000000"],
         1,
         "N must be at most 1,000,000",
     ),
 }
+
+
+def _two_robots_with(tmp: Path, old: str, new: str) -> Path:
+    """The shipped two-robot floor with one line changed."""
+    text = (EXAMPLES / "two_robots.toml").read_text()
+    assert old in text
+    path = tmp / "two.toml"
+    path.write_text(text.replace(old, new, 1))
+    return path
+
+
+def _waypoints(tmp: Path, name: str, *points: str) -> Path:
+    path = tmp / name
+    path.write_text("x,y\n" + "".join(f"{p}\n" for p in points))
+    return path
 
 
 def _stress_floor(tmp: Path) -> Path:

@@ -213,8 +213,8 @@ class _Track:
 
 @pytest.fixture
 def stand_in(monkeypatch, tmp_path):
-    """A stand-in for floorloc.filters.multi (the filter half lands separately): every robot 'found' at the
-    truth of the run in tmp_path/run, its mass the base mass.  Records what the CLI passed."""
+    """A stand-in for floorloc.filters.multi that checks what the CLI passes and what it writes and scores,
+    to the digit: every robot 'found' at the truth of the run in tmp_path/run, its mass the base mass."""
     import sys
     import types
     from dataclasses import dataclass
@@ -270,15 +270,34 @@ def test_localize_and_evaluate_several_robots(tmp_path, stand_in):
     assert change["error_over_std_1s"] == pytest.approx(8.0)
 
 
-def test_localize_auto_writes_tracks(tmp_path, stand_in):
+def test_the_filter_localizes_both_robots_and_weighs_the_payload(tmp_path):
+    """End to end with the multi-robot filter: simulate, localize (r1 with its controls, r2 without), evaluate."""
+    run, est = tmp_path / "run", tmp_path / "est"
+    res = invoke("simulate", TWO, *_two(tmp_path), "--payload", "r2=1.5:4", "--duration", "4", "--out", run)
+    assert res.exit_code == 0, res.output
+    res = invoke("localize", TWO, run / "frames.csv", "--controls", f"r1={run / 'controls_r1.csv'}",
+                 "--particles", "400", "--seed", "1", "--out", est)  # fmt: skip
+    assert res.exit_code == 0, res.output
+    res = invoke("evaluate", "--gt", run, "--est", est, "--json")
+    assert res.exit_code == 0, res.output
+    figures = json.loads(res.stdout)["robots"]
+    for rid in ("r1", "r2"):
+        assert figures[rid]["converged_at"] is not None and figures[rid]["position_rmse_converged"] < 0.01
+    assert figures["r1"]["mass_error_max"] < 1e-9  # a known mass is used as given
+    (change,) = figures["r2"]["mass_changes"]
+    assert (change["before"], change["after"]) == (15.0, 19.0) and change["error_1s"] < 0.5
+
+
+def test_localize_auto_writes_tracks(tmp_path):
     run = tmp_path / "single"
     sim = invoke("simulate", EXAMPLES / "raised_floor.toml", "--duration", "1", "--trajectory", "circle", "--out", run)
     assert sim.exit_code == 0, sim.output
-    res = invoke(
-        "localize", EXAMPLES / "raised_floor.toml", run / "frames.csv", "--robots", "auto", "--out", tmp_path / "t"
-    )
+    res = invoke("localize", EXAMPLES / "raised_floor.toml", run / "frames.csv", "--robots", "auto",
+                 "--particles", "300", "--out", tmp_path / "t")  # fmt: skip
     assert res.exit_code == 0, res.output
     assert {p.name for p in (tmp_path / "t").iterdir()} == {"track0.tum", "track0.mass.csv"}
+    t, mass, std = read_mass(tmp_path / "t" / "track0.mass.csv")
+    assert np.allclose(mass, 10.0) and std is not None
 
 
 @pytest.mark.parametrize(
@@ -291,7 +310,7 @@ def test_localize_auto_writes_tracks(tmp_path, stand_in):
     ],
     ids=["unknown --controls id", "--controls without an id", "another method", "auto with [[robots]]"],
 )
-def test_localize_refuses_in_one_line_and_writes_nothing(tmp_path, stand_in, args, code, message):
+def test_localize_refuses_in_one_line_and_writes_nothing(tmp_path, args, code, message):
     run = tmp_path / "run"
     assert invoke("simulate", TWO, *_two(tmp_path), "--duration", "1", "--out", run).exit_code == 0
     res = invoke("localize", TWO, run / "frames.csv", *args(run, tmp_path))

@@ -192,10 +192,13 @@ def evaluate_several(config, gt_dir, est_dir, controls, max_dt, offset, as_json)
     gt_dir, est_dir = Path(gt_dir), Path(est_dir)
     if not est_dir.is_dir():
         raise FloorlocError(f"--est {est_dir}: expected a folder (localize's --out for several robots), as --gt is")
-    ids = sorted(p.name[len("groundtruth_") : -len(".tum")] for p in gt_dir.glob("groundtruth_*.tum"))
-    if not ids:
+    gt_files = {p.name[len("groundtruth_") : -len(".tum")]: p for p in sorted(gt_dir.glob("groundtruth_*.tum"))}
+    if not gt_files and (gt_dir / "groundtruth.tum").exists():  # one robot's run, against --robots auto's tracks
+        gt_files = {"robot": gt_dir / "groundtruth.tum"}
+    if not gt_files:
         raise FloorlocError(f"--gt {gt_dir}: no groundtruth_<id>.tum in the folder (a run of several robots)")
-    truth = {rid: read_tum(gt_dir / f"groundtruth_{rid}.tum") for rid in ids}
+    ids = list(gt_files)
+    truth = {rid: read_tum(path) for rid, path in gt_files.items()}
     tracks = sorted(p.stem for p in est_dir.glob(f"{TRACK_PREFIX}*.tum"))
     by_id = [rid for rid in ids if (est_dir / f"{rid}.tum").exists()]
     if not by_id and not tracks:
@@ -268,7 +271,6 @@ def track_figures(truth: dict, tracks: dict, offset: float) -> dict:
 
 def _print_several(console, summary: dict, est_dir, gt_dir) -> None:
     from rich.table import Table
-
 
     robots = summary["robots"]
     if robots:
