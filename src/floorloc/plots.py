@@ -278,3 +278,46 @@ def pedestal_figure(cfg, load_points, load_forces, readings, path, footprint=Non
     ax.set_ylabel("y [m]")
     fig.tight_layout()
     return _save(fig, path)
+
+
+#: One colour per robot of several, in config order (the methods' colours are for one robot's estimates).
+ROBOT_COLOURS = ("tab:blue", "tab:red", "tab:green", "tab:purple", "tab:orange", "tab:brown", "tab:cyan", "tab:olive")
+
+
+def multi_robot_figure(cfg, t, truths: dict, estimates: dict, masses: dict, path, changes: dict | None = None) -> Path:
+    """Several robots on one floor: every robot's true and estimated track over the floor (panel seams dashed,
+    load cells), and each robot's estimated total mass over time against the truth.
+
+    t (T,) [s]; truths, estimates: id -> (T, 3) [m, m, rad]; masses: id -> (true (T,), estimate (T,), std (T,))
+    [kg]; changes: id -> the times [s] of its payload changes (marked).
+    """
+    fig = Figure(figsize=(12.0, 5.2), layout="constrained")
+    ax, axm = fig.subplots(1, 2, width_ratios=[1.2, 1.0])
+    _plate_axes(ax, cfg, "Several robots: true (thick) and estimated (thin) tracks")
+    if cfg is not None and cfg.floor is not None:
+        (nx, ny), (px, py) = cfg.floor.panels, cfg.plate.size
+        for i in range(1, nx):
+            ax.plot([i * px, i * px], [0, ny * py], "--", color="0.75", lw=0.7, zorder=0)
+        for j in range(1, ny):
+            ax.plot([0, nx * px], [j * py, j * py], "--", color="0.75", lw=0.7, zorder=0)
+    for k, rid in enumerate(truths):
+        c = ROBOT_COLOURS[k % len(ROBOT_COLOURS)]
+        truth, est = truths[rid], estimates[rid]
+        ax.plot(truth[:, 0], truth[:, 1], "-", color=c, lw=3.0, alpha=0.35, label=f"{rid} truth")
+        ax.plot(est[:, 0], est[:, 1], "-", color=c, lw=1.0, label=f"{rid} estimate")
+        ax.plot(truth[0, 0], truth[0, 1], "o", color=c, ms=6, mec="black")
+        true_m, est_m, std_m = (np.asarray(a, dtype=float) for a in masses[rid])
+        axm.plot(t, true_m, "--", color=c, lw=1.5, label=f"{rid} true")
+        axm.plot(t, est_m, "-", color=c, lw=1.0, label=f"{rid} estimate")
+        axm.fill_between(t, est_m - 2 * std_m, est_m + 2 * std_m, color=c, alpha=0.2, lw=0)
+        for when in (changes or {}).get(rid, ()):
+            axm.axvline(when, color=c, lw=0.6, ls=":")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    _legend_beside(ax)
+    axm.set_xlabel("t [s]")
+    axm.set_ylabel("total mass [kg] (band: ±2 std)")
+    axm.set_title("Each robot's mass, weighed by the floor", fontsize=9)
+    axm.grid(True, alpha=0.3)
+    axm.legend(fontsize=8)
+    return _save(fig, path)

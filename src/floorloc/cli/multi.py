@@ -304,3 +304,77 @@ def _mass_or(key, value) -> str:
     if key.startswith("mass_") and value is not None:
         return f"{value:.4g} kg"
     return _fmt_value(key, value)
+
+
+# ----------------------------------------------------------------------------- demo
+
+#: The example floor ``demo --scenario multi`` uses by default, and the figure it draws into OUT.
+MULTI_DEMO_CONFIG = "two_robots.toml"
+MULTI_DEMO_FIGURE = "multi.png"
+
+
+def demo_several(config, duration, seed, out) -> None:
+    """``floorloc demo --scenario multi``: two or more robots on one floor, one picking up a payload;
+    simulated, localized, scored, and drawn into OUT/multi.png (the run in OUT/run/, the estimates in
+    OUT/estimates/).  Nothing is written if anything fails."""
+    import io
+
+    from rich.console import Console
+    from rich.table import Table
+
+    from floorloc import plots
+    from floorloc.cli.options import example_path
+    from floorloc.config import load_config
+    from floorloc.io.runs import multi_run_files, multi_run_names
+    from floorloc.multidemo import DEMO_PARTICLES, multi_demo
+
+    cfg = load_config(config if config else example_path(MULTI_DEMO_CONFIG))
+    if cfg.robots is None:
+        raise FloorlocError("demo --scenario multi needs a config with [[robots]] (two or more robots)")
+    ids = [r.id for r in cfg.robots]
+    estimate_names = [f"estimates/{i}{ext}" for i in ids for ext in (".tum", ".mass.csv")]
+    check_output_dir(
+        out, "--out", files=(MULTI_DEMO_FIGURE, *(f"run/{n}" for n in multi_run_names(ids)), *estimate_names)
+    )
+    console = Console()
+    fl = Floor(cfg)
+    t0 = time.perf_counter()
+    found = multi_demo(fl, duration, seed)
+    run = found.run
+    console.print(
+        f"[bold]{cfg.name or 'floor'}[/]: {len(ids)} robots, {duration:g} s at {1 / np.median(np.diff(run.t)):.0f} Hz, "
+        f"seed {seed}, {DEMO_PARTICLES} particles per robot: {time.perf_counter() - t0:.1f} s"
+    )
+    table = Table(title="Each robot against its truth (mm, s, kg)", title_justify="left")
+    for col in ("robot", "RMSE", "conv. at", "RMSE conv.", "mass RMSE", "mass err. 1 s after each change"):
+        table.add_column(col, justify="left" if col == "robot" else "right")
+    for rid, s in found.summaries.items():
+        after = ", ".join(
+            f"{c['before']:g}->{c['after']:g} kg: " + ("-" if c["error_1s"] is None else f"{c['error_1s']:.3g}")
+            for c in s["mass_changes"]
+        )
+        table.add_row(
+            rid,
+            f"{s['position_rmse'] * 1e3:.3g}",
+            "never" if s["converged_at"] is None else f"{s['converged_at']:.2f}",
+            "-" if s["position_rmse_converged"] is None else f"{s['position_rmse_converged'] * 1e3:.3g}",
+            f"{s['mass_rmse']:.3g}",
+            after or "-",
+        )
+    console.print(table)
+    figure = io.BytesIO()
+    plots.multi_robot_figure(
+        cfg,
+        run.t,
+        {rid: part.truth for rid, part in run.robots.items()},
+        {rid: found.estimates[rid].poses for rid in ids},
+        {rid: (run.robots[rid].mass, found.estimates[rid].mass, found.estimates[rid].mass_std) for rid in ids},
+        figure,
+        changes={rid: part.payload_times for rid, part in run.robots.items()},
+    )
+    files: dict[str, str | bytes] = {MULTI_DEMO_FIGURE: figure.getvalue()}
+    files |= {f"run/{name}": text for name, text in multi_run_files(run, out / "run").items()}
+    comment = f"floorloc {__version__} demo --scenario multi --seed {seed}"
+    files |= {f"estimates/{n}": text for n, text in estimate_files(found.estimates, out / "estimates", comment).items()}
+    write_tree(out, files)
+    console.print(f"figure: {out / MULTI_DEMO_FIGURE}; the run: {out / 'run'}/; the estimates: {out / 'estimates'}/")

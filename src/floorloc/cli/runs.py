@@ -114,9 +114,20 @@ DEMO_FIGURES = ("stress.png", "particles.png", "trajectory.png", "errors.png")
     show_default=True,
     help="Folder for the figures and the recording (run/); made if missing.",
 )
-def demo(config, config_option, trajectory, duration, seed, out):
+@click.option(
+    "--scenario",
+    type=click.Choice(["paper", "multi"]),
+    default="paper",
+    show_default=True,
+    help="paper: one robot, every method (Figs. 3-6); multi: several robots ([[robots]], default the embedded "
+    "two_robots.toml), one picking up a payload, each on a loop of its own: multi.png.",
+)
+@click.pass_context
+def demo(ctx, config, config_option, trajectory, duration, seed, out, scenario):
     """The paper's experiment on the floor in CONFIG (default: the embedded paper simulation): simulate,
-    localize with every method, compare, and draw Figs. 3-6 into OUT.  Nothing is written if anything fails."""
+    localize with every method, compare, and draw Figs. 3-6 into OUT.  Nothing is written if anything fails.
+
+    --scenario multi: several robots on one floor, tracked and weighed; draws multi.png."""
     from floorloc import plots
     from floorloc.cli.floor import write_stress_plot
     from floorloc.demo import check_methods, compare_methods, demo_run
@@ -125,6 +136,12 @@ def demo(config, config_option, trajectory, duration, seed, out):
     if config and config_option:
         raise click.UsageError("give the config once: as the CONFIG argument (--config is its old name)")
     config = config or config_option
+    if scenario == "multi":
+        from floorloc.cli.multi import demo_several
+
+        if ctx.get_parameter_source("trajectory") is not click.core.ParameterSource.DEFAULT:
+            raise click.UsageError("--scenario multi drives each robot on a loop of its own; it takes no --trajectory")
+        return demo_several(config, duration, seed, out)
     check_output_dir(out, "--out", files=(*DEMO_FIGURES, *(f"run/{name}" for name in RUN_FILES)))
     cfg = load_or_default(config)
     fl = Floor(cfg)
