@@ -143,6 +143,18 @@ def test_payload_steps_change_the_mass_at_their_times(floor):
     assert np.all(run.robots["r1"].mass == 10.0) and run.robots["r2"].payload_times == (1.0, 2.0)
 
 
+def test_realistic_readings_weigh_both_robots_and_the_payload(floor):
+    from floorloc.sim.multi import simulate_many
+
+    specs = {"r1": ("waypoints", np.array(W1)), "r2": ("waypoints", np.array(W2))}
+    run = simulate_many(floor, specs, 2.0, rng=np.random.default_rng(3), payloads={"r2": [(1.0, 4.0)]}, realistic=True)
+    total = (
+        np.median(run.readings[:, floor.load_cells].sum(axis=1)[run.t < 0.9]),
+        np.median(run.readings[:, floor.load_cells].sum(axis=1)[run.t > 1.5]),
+    )
+    assert total == pytest.approx((25 * 9.80665, 29 * 9.80665), rel=0.01)
+
+
 # ----------------------------------------------------------------------------- simulate's files
 
 
