@@ -37,7 +37,7 @@ from __future__ import annotations
 import itertools
 import logging
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -69,7 +69,17 @@ BIRTH_FRAMES = 2
 #: Deaths: a track whose support is explained better without it for DEATH_FRAMES frames is dropped.
 DEATH_FRAMES = 2
 #: The global search's position spread around the residual centre of pressure [m].
-START_SPREAD = 0.01
+START_SPREAD = 0.02
+#: The global search's centre: the best of the robot laid on a grid (CENTER_GRID [m], CENTER_HEADINGS headings)
+#: within its reach plus CENTER_WINDOW panel sides of the residual's most loaded cell (``_ResidualStart``).
+CENTER_WINDOW = 1.5
+CENTER_GRID = 0.04
+CENTER_HEADINGS = 6
+#: Particles of the global search (annealed, then thinned to the track's count): a heading is found at rest
+#: only by a cloud dense enough that the annealing's moves do not settle in a wrong one.
+START_PARTICLES = 10_000
+#: Coordinate-descent rounds of the grid poses when several robots are searched for at once.
+START_ROUNDS = 3
 #: Lost: a track's best particle's chi-square over its support exceeds S + LOST_SIGMAS sqrt(2 S) + LOST_MARGIN
 #: for LOST_FRAMES frames in a row: its cloud is searched for again on the residual.
 LOST_SIGMAS = 8.0
@@ -482,27 +492,90 @@ class MultiRobotFilter:
 
     # ------------------------------------------------------------------ the global search
 
-    def search(self, spec: RobotSpec, motion, z_residual: np.ndarray, track_id: str, frame: int) -> _Track | None:
-        """A new track for ``spec`` from residual readings (S,): positions around the residual's centre of
-        pressure, headings uniform, annealed to the likelihood (the single-robot filter's start).  None when
-        the residual carries no load the load cells see."""
+    def search(
+        self, spec: RobotSpec, motion, z_residual: np.ndarray, track_id: str, frame: int, mass: float | None = None,
+        center: np.ndarray | None = None,
+    ) -> _Track | None:  # fmt: skip
+        """A new track for ``spec`` from residual readings (S,): positions around ``center`` (2,) [m] (default
+        the best grid pose's centre of mass, ``_ResidualStart``), headings uniform, annealed to the likelihood
+        (the single-robot filter's start) at ``mass`` [kg] (default: the residual's load when the payload is
+        unknown, else the robot's mass).  None when the residual carries no load the load cells see."""
         lo, hi = spec.mass_range
-        mass = 0.5 * (lo + hi)
-        total = _cell_total(self.floor, z_residual)
-        if hi > lo and total is not None:
-            mass = min(max(total / GRAVITY, lo), hi)
+        if mass is None:
+            mass = 0.5 * (lo + hi)
+            total = _cell_total(self.floor, z_residual)
+            if hi > lo and total is not None:
+                mass = min(max(total / GRAVITY, lo), hi)
+        init = self._start(spec, motion, mass)
+        if center is None:
+            best = init.best_pose(z_residual)
+            if best is None:
+                return None
+            center = best[2]
+        init = _ResidualStart(**{**init.__dict__, "fixed_center": np.asarray(center, dtype=float)})
         meas = RobotMeasurement(self.floor, spec, mass, outlier_prob=1e-3)
-        init = _ResidualStart(
-            robot_bounds(self.floor), motion.state_dim, *_speed_bounds(motion), floor=self.floor, spec=spec
-        )
-        if init.center(z_residual) is None:
-            return None
-        pf = ParticleFilter(motion, meas, init, self.n, self.rng, anneal=True)
+        pf = ParticleFilter(motion, meas, init, max(self.n, START_PARTICLES), self.rng, anneal=True)
         pf.step(None, z_residual, 0.0)
+        w = np.exp(pf.log_weights - pf.log_weights.max())
+        idx = self.resample(w / w.sum(), self.rng)[:: max(1, len(w) // self.n)][: self.n]
+        if len(idx) < self.n:
+            idx = np.concatenate([idx, idx[: self.n - len(idx)]])
         var = ((hi - lo) / 2.0) ** 2 if hi > lo else 0.0
-        track = _Track(track_id, spec, motion, pf.particles, pf.log_weights, mass, var, born=frame)
+        track = _Track(track_id, spec, motion, pf.particles[idx], np.zeros(self.n), mass, var, born=frame)
         self.prepare(track)
         return track
+
+    def _fit_masses(self, specs, masses, found, z) -> list[float]:
+        """The masses of the robots whose payload is unknown, by least squares of z (S,) on their grid poses'
+        readings per kg (the others' readings at their known masses taken off), each clipped to its range."""
+        free = [i for i, sp in enumerate(specs) if sp.payload is not None and found[i] is not None]
+        if not free:
+            return masses
+        cells = self.floor.load_cells if self.floor.statics_exact else np.arange(len(z))
+        known = sum((f[1] for i, f in enumerate(found) if f is not None and i not in free), np.zeros(len(z)))
+        a = np.column_stack([found[i][1][cells] / masses[i] for i in free])
+        rhs = (z - known)[cells]
+        ok = np.isfinite(rhs) & np.isfinite(a).all(axis=1)
+        sol = np.linalg.lstsq(a[ok], rhs[ok], rcond=None)[0]
+        out = list(masses)
+        for i, m in zip(free, sol):
+            lo, hi = specs[i].mass_range
+            out[i] = float(min(max(m, lo), hi))
+        return out
+
+    def _start(self, spec: RobotSpec, motion, mass: float) -> _ResidualStart:
+        bounds = robot_bounds(self.floor)
+        return _ResidualStart(bounds, motion.state_dim, *_speed_bounds(motion), floor=self.floor, spec=spec, mass=mass)
+
+    def search_many(self, specs: list, motions: list, z: np.ndarray, ids: list, frame: int) -> list[_Track]:
+        """New tracks for several robots at once on z (S,) less the tracks held: their grid poses refined by
+        coordinate descent (each robot laid again on what the others' grid poses leave, ``START_ROUNDS``
+        times: the greedy first round can put one robot between two), then each annealed in turn on what the
+        tracks found and the others' grid poses leave.  Robots the residual has no load for are left out."""
+        base = self.residual(z)
+        masses = [0.5 * sum(sp.mass_range) for sp in specs]
+        starts = starts0 = [self._start(sp, mo, m) for sp, mo, m in zip(specs, motions, masses)]
+        found: list = [None] * len(specs)  # (pose, readings, centre) per robot
+        for _ in range(START_ROUNDS if len(specs) > 1 else 1):
+            for i, st in enumerate(starts):
+                others = sum((f[1] for j, f in enumerate(found) if j != i and f is not None), np.zeros(len(z)))
+                found[i] = st.best_pose(base - others)
+            masses = self._fit_masses(specs, masses, found, base)
+            starts = [replace(st, mass=m) for st, m in zip(starts, masses)]
+            found = [
+                None if f is None else (f[0], f[1] * m / s0.mass, f[2]) for f, m, s0 in zip(found, masses, starts0)
+            ]
+            starts0 = starts
+        tracks = []
+        for i, (sp, mo) in enumerate(zip(specs, motions)):
+            if found[i] is None:
+                continue
+            later = sum((f[1] for f in found[i + 1 :] if f is not None), np.zeros(len(z)))
+            done = sum((t.contrib_mean for t in tracks), np.zeros(len(z)))
+            tr = self.search(sp, mo, base - done - later, ids[i], frame, mass=masses[i], center=found[i][2])
+            if tr is not None:
+                tracks.append(tr)
+        return tracks
 
 
 def _speed_bounds(motion) -> tuple[float, float]:
@@ -524,36 +597,72 @@ class _ResidualStart(UniformInitializer):
 
     floor: object = None
     spec: RobotSpec = None
+    mass: float = 1.0
     spread: float = START_SPREAD
+    fixed_center: np.ndarray | None = None
 
     def center(self, z) -> np.ndarray | None:
+        """``fixed_center`` if given, else the centre of mass of ``best_pose(z)``."""
+        if self.fixed_center is not None:
+            return self.fixed_center
+        best = self.best_pose(z)
+        return None if best is None else best[2]
+
+    def best_pose(self, z) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """(pose (3,), its readings (S,) [N], centre of mass (2,) [m]) where the robot most likely is, or None
+        when the load cells carry nothing.
+
+        The centre of pressure of all cells would blend several robots; instead the robot is laid on a grid
+        (``CENTER_GRID`` m, ``CENTER_HEADINGS`` headings) around the most loaded cell, reach plus
+        ``CENTER_WINDOW`` panel sides either way (the whole plate on one plate), and the pose whose readings
+        remove the most of the residual's weighted energy, 2 h.W r - h.W h, wins.
+        """
         fl = self.floor
         if not fl.statics_exact:
             return None
-        r = np.asarray(z, dtype=float)[fl.load_cells]
-        if not np.isfinite(r).any():
+        r = np.asarray(z, dtype=float)
+        cells = fl.load_cells
+        rc = np.where(np.isfinite(r[cells]), r[cells], 0.0)
+        if not rc.sum() > 0:
             return None
-        pos = fl.load_cell_positions
+        lx, ly = fl.cfg.extent
         if fl.cfg.floor is not None:
-            side = np.asarray(fl.cfg.plate.size, dtype=float)
-            gap = np.abs(pos - pos[int(np.nanargmax(r))]) - self.spec.reach
-            near = (gap <= side).all(axis=1)
-            r, pos = r[near], pos[near]
-        r = np.where(np.isfinite(r), r, 0.0)
-        total = r.sum()
-        if not total > 0:
+            c = fl.load_cell_positions[int(np.argmax(rc))]
+            half = self.spec.reach + CENTER_WINDOW * np.asarray(fl.cfg.plate.size, dtype=float)
+            x0, x1 = max(c[0] - half[0], 0.0), min(c[0] + half[0], lx)
+            y0, y1 = max(c[1] - half[1], 0.0), min(c[1] + half[1], ly)
+        else:
+            x0, x1, y0, y1 = 0.0, lx, 0.0, ly
+        gx = np.arange(x0, x1 + 1e-9, CENTER_GRID)
+        gy = np.arange(y0, y1 + 1e-9, CENTER_GRID)
+        th = np.linspace(0.0, np.pi, CENTER_HEADINGS, endpoint=False)
+        cx, cy = np.meshgrid(gx, gy)
+        com = np.repeat(np.column_stack([cx.ravel(), cy.ravel()]), len(th), axis=0)
+        heading = np.tile(th, cx.size)
+        poses = np.column_stack([self._origins(com, heading), heading])
+        full = fl.field.pose_readings(poses, self.spec.wheels, self.mass * self.spec.unit_loads)
+        h = full[:, cells]
+        w = 1.0 / fl.noise_std[cells] ** 2
+        score = 2.0 * h @ (w * rc) - (h * h) @ w
+        score = np.where(np.isfinite(score), score, -np.inf)
+        best = int(np.argmax(score))
+        if not np.isfinite(score[best]):
             return None
-        return r @ pos / total
+        return poses[best], full[best], com[best]
+
+    def _origins(self, com: np.ndarray, th: np.ndarray) -> np.ndarray:
+        """Body origins (n, 2) that put the centre of mass at com (n, 2) with headings th (n,)."""
+        cx, cy = self.spec.center_of_mass
+        c, s = np.cos(th), np.sin(th)
+        return np.column_stack([com[:, 0] - (c * cx - s * cy), com[:, 1] - (s * cx + c * cy)])
 
     def sample(self, n: int, z, rng: np.random.Generator):
         cop = self.center(z)
         if cop is None:
             return super().sample(n, z, rng)
         th = rng.uniform(0.0, 2 * np.pi, n)
-        cx, cy = self.spec.center_of_mass
-        c, s = np.cos(th), np.sin(th)
         eps = rng.standard_normal((n, 2)) * self.spread
-        pose = np.column_stack([cop[0] - (c * cx - s * cy) + eps[:, 0], cop[1] - (s * cx + c * cy) + eps[:, 1], th])
+        pose = np.column_stack([self._origins(np.broadcast_to(cop, (n, 2)), th) + eps, th])
         log_q = -0.5 * np.sum(eps**2, axis=1) / self.spread**2
         return np.hstack([pose, self._draw_rest(n, rng)]), -log_q
 
@@ -630,12 +739,13 @@ def localize_many(floor, robots, t, frames, controls: dict, options, rng: np.ran
     controls = {k: (None if u is None else np.asarray(u, dtype=float)) for k, u in controls.items()}
     motions = {r.id: motion_model(floor, options, controls.get(r.id) is not None) for r in robots}
     mf = MultiRobotFilter(floor, rng=rng, **_filter_settings(floor, options))
-    # Frame 0: find each robot on what the ones found before leave.
-    for r in robots:
-        tr = mf.search(r, motions[r.id], mf.residual(frames[0]), r.id, 0)
-        if tr is None:
-            raise FloorlocError(f"robot {quote(r.id)}: the first frame carries no load for it")
+    # Frame 0: every robot at once (``search_many``).
+    for tr in mf.search_many(robots, [motions[i] for i in ids], frames[0], ids, 0):
         mf.add_track(tr)
+    missing = [i for i in ids if i not in {tr.id for tr in mf.tracks}]
+    if missing:
+        raise FloorlocError(f"robot {quote(missing[0])}: the first frame carries no load for it")
+    mf.tracks.sort(key=lambda tr: ids.index(tr.id))
     hypotheses = [mf]
     same = [[j for j, o in enumerate(robots) if o.same_type(r)] for r in robots]
     if 1 < len(robots) <= MAX_HYPOTHESIS_ROBOTS:
@@ -727,13 +837,11 @@ def localize_auto(floor, robot: RobotSpec, t, frames, options, rng: np.random.Ge
         residual_load = _cell_total(floor, mf.residual(z))
         pending = pending + 1 if residual_load > BIRTH_FRACTION * weight else 0
         if pending >= BIRTH_FRAMES or (k == 0 and pending):
-            for _ in range(max(1, int(round(residual_load / weight)))):
-                tid = f"track{next(counter)}"
-                tr = mf.search(robot, motion, mf.residual(z), tid, k)
-                if tr is None:
-                    break
+            count = max(1, int(round(residual_load / weight)))
+            tids = [f"track{next(counter)}" for _ in range(count)]
+            for tr in mf.search_many([robot] * count, [motion] * count, z, tids, k):
                 mf.add_track(tr)
-                log.info("frame %d: %s born", k, tid)
+                log.info("frame %d: %s born", k, tr.id)
             pending = 0
         mf.record(float(t[k]))
     for tr in mf.tracks:
@@ -742,19 +850,29 @@ def localize_auto(floor, robot: RobotSpec, t, frames, options, rng: np.random.Ge
 
 
 def _deaths(mf: MultiRobotFilter, z: np.ndarray, histories: dict) -> None:
-    """End the tracks whose support is explained better without them (DEATH_FRAMES in a row)."""
-    keep = []
+    """End the tracks whose support is explained better without them (DEATH_FRAMES in a row).  One at a time,
+    the worst first, each judged on the residual the others still leave: a robot lifted off beside another
+    must not take its neighbour's track with it."""
     for tr in mf.tracks:
-        s = tr.sensors
-        y = mf.residual(z, skip=tr)[s]
-        var = mf.noise_var[s] + sum((o.contrib_var[s] for o in mf.tracks if o is not tr), np.zeros(len(s)))
-        ok = np.isfinite(y)
-        with_ = np.sum((y[ok] - tr.contrib_mean[s][ok]) ** 2 / var[ok])
-        without = np.sum(y[ok] ** 2 / var[ok])
-        tr.dead_frames = tr.dead_frames + 1 if without < with_ else 0
-        if tr.dead_frames >= DEATH_FRAMES:
-            log.info("%s ended", tr.id)
-            histories[tr.id] = tr.history[: len(tr.history) - (DEATH_FRAMES - 1)]
-            continue
-        keep.append(tr)
-    mf.tracks = keep
+        tr.dead_frames = tr.dead_frames + 1 if _excess(mf, tr, z) > 0 else 0
+    while True:
+        dying = [tr for tr in mf.tracks if tr.dead_frames >= DEATH_FRAMES]
+        if not dying:
+            return
+        worst = max(dying, key=lambda tr: _excess(mf, tr, z))
+        log.info("%s ended", worst.id)
+        histories[worst.id] = worst.history[: len(worst.history) - (DEATH_FRAMES - 1)]
+        mf.tracks = [tr for tr in mf.tracks if tr is not worst]
+        for tr in mf.tracks:
+            if tr.dead_frames >= DEATH_FRAMES and _excess(mf, tr, z) <= 0:
+                tr.dead_frames = 0
+
+
+def _excess(mf: MultiRobotFilter, tr: _Track, z: np.ndarray) -> float:
+    """How much worse (chi-square) the track's support is explained with its robot than without it."""
+    s = tr.sensors
+    y = mf.residual(z, skip=tr)[s]
+    var = mf.noise_var[s] + sum((o.contrib_var[s] for o in mf.tracks if o is not tr), np.zeros(len(s)))
+    ok = np.isfinite(y)
+    with_ = np.sum((y[ok] - tr.contrib_mean[s][ok]) ** 2 / var[ok])
+    return float(with_ - np.sum(y[ok] ** 2 / var[ok]))
