@@ -318,7 +318,7 @@ def test_localize_auto_writes_tracks(tmp_path):
         (lambda r, t: ["--controls", f"r9={r / 'controls_r1.csv'}", "--out", t / "e"], 1, "--controls r9="),
         (lambda r, t: ["--controls", f"{r / 'controls_r1.csv'}", "--out", t / "e"], 2, "expected ID=VALUE"),
         (lambda r, t: ["--method", "ekf", "--out", t / "e"], 2, "particle filter (pf) only"),
-        (lambda r, t: ["--robots", "auto", "--out", t / "e"], 2, "it has [[robots]]"),
+        (lambda r, t: ["--robots", "auto", "--out", t / "e"], 2, "the config's [[robots]] differ"),
     ],
     ids=["unknown --controls id", "--controls without an id", "another method", "auto with [[robots]]"],
 )

@@ -64,7 +64,22 @@ def parse_payload(text: str, option: str = "--payload") -> list[tuple[float, flo
 # ----------------------------------------------------------------------------- simulate
 
 
-def simulate_several(cfg, trajectory, payload, duration, rate, seed, realistic, kidnap, out) -> None:
+def parse_window(text: str, option: str = "--present") -> tuple[float | None, float | None]:
+    """``T0:T1`` (either may be empty: from the start, to the end) -> (t_on, t_off) [s]; a usage error when
+    malformed."""
+    lo, sep, hi = text.partition(":")
+    try:
+        window = tuple(float(v) if v.strip() else None for v in (lo, hi))
+    except ValueError:
+        window = None
+    if not sep or window is None or not all(v is None or math.isfinite(v) for v in window):
+        raise click.BadParameter(
+            f"{text!r}: expected T0:T1 [s] (put down, lifted off; either may be empty)", param_hint=option
+        )
+    return window
+
+
+def simulate_several(cfg, trajectory, payload, present, duration, rate, seed, realistic, kidnap, out) -> None:
     """``floorloc simulate`` for a config with [[robots]]: frames.csv and each robot's files in ``out``."""
     from floorloc.io.runs import multi_run_names, write_multi_run
     from floorloc.sim.multi import simulate_many
@@ -81,9 +96,17 @@ def simulate_several(cfg, trajectory, payload, duration, rate, seed, realistic, 
         )
     specs = {rid: parse_trajectory(given[rid]) for rid in ids}
     steps = {rid: parse_payload(v) for rid, v in robot_values(payload, "--payload", ids).items()}
+    windows = {rid: parse_window(v) for rid, v in robot_values(present, "--present", ids).items()}
     check_output_dir(out, "--out", files=multi_run_names(ids))
     run = simulate_many(
-        Floor(cfg), specs, duration, rate, rng=np.random.default_rng(seed), payloads=steps, realistic=realistic
+        Floor(cfg),
+        specs,
+        duration,
+        rate,
+        rng=np.random.default_rng(seed),
+        payloads=steps,
+        present=windows,
+        realistic=realistic,
     )
     write_multi_run(run, out)
     click.echo(
@@ -93,6 +116,12 @@ def simulate_several(cfg, trajectory, payload, duration, rate, seed, realistic, 
 
 
 # ----------------------------------------------------------------------------- localize
+
+
+def _one_type(robots) -> bool:
+    """Whether every robot of a [[robots]] list is the first's type: wheels, centre of mass, mass, payload."""
+    keys = ("wheels", "center_of_mass", "mass", "payload")
+    return all(all(getattr(r, k) == getattr(robots[0], k) for k in keys) for r in robots)
 
 
 def robot_specs(floor: Floor):
@@ -124,8 +153,10 @@ def localize_several(cfg, frames, controls, robots, method, seed, out, opts) -> 
         raise click.UsageError(f"--method {method}: several robots are localized by the particle filter (pf) only")
     auto = robots == "auto"
     if auto:
-        if cfg.robots is not None:
-            raise click.UsageError("--robots auto tracks robots of the config's one [robot] type; it has [[robots]]")
+        if cfg.robots is not None and not _one_type(cfg.robots):
+            raise click.UsageError(
+                "--robots auto tracks robots of one type: the config's [[robots]] differ (give one [robot])"
+            )
         if controls:
             raise click.UsageError("--robots auto runs without controls (the robots' identities are unknown)")
         check_output_dir(out, "--out")

@@ -41,6 +41,13 @@ from floorloc.localization import METHODS
     metavar="ID=T:KG[,T:KG...]",
     help="Several robots: from time T [s] robot ID carries KG kg more (0: puts it down); once per robot.",
 )
+@click.option(
+    "--present",
+    multiple=True,
+    metavar="ID=T0:T1",
+    help="Several robots: robot ID is put down at T0 and lifted off at T1 [s] (either may be empty: from the "
+    "start, to the end); its files hold those frames.",
+)
 @options.duration(help="Length of the run [s].")
 @click.option("--rate", type=POSITIVE, default=20.0, show_default=True, help="Frame rate [Hz].")
 @options.seed("Seed of the simulation's random generator.")
@@ -61,7 +68,7 @@ from floorloc.localization import METHODS
     help="How far --kidnap carries the robot [m].",
 )
 @click.option("--out", required=True, type=FOLDER, help="Folder for the recording.")
-def simulate(config, trajectory, payload, duration, rate, seed, realistic, kidnap, kidnap_distance, out):
+def simulate(config, trajectory, payload, present, duration, rate, seed, realistic, kidnap, kidnap_distance, out):
     """Simulate a run on the floor in CONFIG: writes frames.csv, groundtruth.tum and controls.csv in OUT.
 
     Several robots ([[robots]]): one --trajectory ID=SPEC each; writes frames.csv and per robot
@@ -74,9 +81,9 @@ def simulate(config, trajectory, payload, duration, rate, seed, realistic, kidna
     if cfg.robots is not None:
         from floorloc.cli.multi import simulate_several
 
-        return simulate_several(cfg, trajectory, payload, duration, rate, seed, realistic, kidnap, out)
-    if payload:
-        raise click.UsageError("--payload is for several robots ([[robots]] in the config)")
+        return simulate_several(cfg, trajectory, payload, present, duration, rate, seed, realistic, kidnap, out)
+    if payload or present:
+        raise click.UsageError("--payload and --present are for several robots ([[robots]] in the config)")
     if len(trajectory) > 1:
         raise click.UsageError("one robot ([robot]) takes one --trajectory")
     kind, waypoints = parse_trajectory(trajectory[0] if trajectory else "figure8")

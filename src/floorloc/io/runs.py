@@ -70,7 +70,8 @@ def write_multi_run(run: MultiRun, out_dir: str | os.PathLike) -> None:
 
 
 def multi_run_files(run: MultiRun, out_dir: str | os.PathLike = ".") -> dict[str, str]:
-    """The texts ``write_multi_run`` writes, by file name; out_dir only names the files in error messages."""
+    """The texts ``write_multi_run`` writes, by file name; out_dir only names the files in error messages.
+    A robot's files hold the frames it is on the floor (``RobotRun.present``)."""
     out_dir = Path(out_dir)
     files = {FRAMES_FILE: frames_text(out_dir / FRAMES_FILE, run.t, run.readings, run.sensor_ids)}
     for rid, r in run.robots.items():
@@ -78,7 +79,8 @@ def multi_run_files(run: MultiRun, out_dir: str | os.PathLike = ".") -> dict[str
         comment = f"floorloc simulated ground truth of robot {rid}: {r.trajectory or 'trajectory'}, {len(run.t)} frames"
         if r.payload_times:
             comment += "\npayload_times = " + ",".join(repr(float(x)) for x in r.payload_times)
-        files[gt] = tum_text(out_dir / gt, run.t, r.truth, comment)
-        files[controls] = controls_text(out_dir / controls, run.t, r.controls)
-        files[mass] = mass_text(out_dir / mass, run.t, r.mass)
+        k = r.present  # the frames it is on the floor: a robot put down late or lifted off early has fewer
+        files[gt] = tum_text(out_dir / gt, run.t[k], r.truth[k], comment)
+        files[controls] = controls_text(out_dir / controls, run.t[k], r.controls[k])
+        files[mass] = mass_text(out_dir / mass, run.t[k], r.mass[k])
     return files

@@ -5,7 +5,10 @@ Readings are linear in the loads, and a robot's wheel loads are linear in its to
 its centre of mass), so robot k adds m_k(t) * field.pose_readings(pose_k(t), wheels_k, unit_loads_k) to
 every sensor: the same kernel the filters evaluate, once per robot.
 
-Robots are solid: two footprints may never overlap.  A footprint is the convex hull of the robot's wheels
+A robot may be put down on the floor late and lifted off early (``present``): outside that window it adds
+nothing to the readings and its files hold no rows (it still follows its path, carried above the floor).
+
+Robots are solid: two footprints on the floor may never overlap.  A footprint is the convex hull of the robot's wheels
 (the body may be larger; a clearance is the trajectory's business).  Start poses that overlap are refused
 before anything is simulated, paths that ever overlap after the motion is drawn, before anything is written.
 """
@@ -38,7 +41,8 @@ class RobotRun:
 
     truth (T, 3) [m, m, rad], θ in (−π, π]; controls (T, 2) [m/s, rad/s] (row k drove frame k−1 to k);
     mass (T,) [kg], the true total (base plus payload); reference (T, 3) the planned poses;
-    payload_times: the times [s] of its payload steps; trajectory: its kind.
+    payload_times: the times [s] of its payload steps; trajectory: its kind;
+    present (T,) bool: the frames it is on the floor (all of them unless put down late or lifted off early).
     """
 
     truth: np.ndarray
@@ -47,6 +51,7 @@ class RobotRun:
     reference: np.ndarray
     payload_times: tuple[float, ...]
     trajectory: str
+    present: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -69,6 +74,7 @@ def simulate_many(
     *,
     rng: np.random.Generator,
     payloads: Mapping[str, Sequence[tuple[float, float]]] | None = None,
+    present: Mapping[str, tuple[float | None, float | None]] | None = None,
     realistic: bool = False,
     hx711: HX711Model | None = None,
     speed: float = DEFAULT_SPEED,
@@ -82,6 +88,8 @@ def simulate_many(
     payloads: robot id -> steps ((t [s], extra mass [kg]), ...), t increasing in [0, duration]: from t on the
         robot carries that extra mass (0 puts it down); before its first step it carries none.  Only a robot
         with a payload range, and within it.
+    present: robot id -> (put down [s] or None: from the start, lifted off [s] or None: to the end); on the
+        floor for t_on <= t < t_off, 0 <= t_on < t_off <= duration.  A robot not named is there throughout.
     realistic: HX711 sampling and errors (``hx711``, default ``HX711Model()``) instead of white noise.
 
     FloorlocError (one line) for an id that is no robot, a robot without a trajectory, a payload step out of
@@ -104,6 +112,9 @@ def simulate_many(
     _check_ids(ids, payloads, "payload", every=False)
     for r in robots:
         _check_steps(r, payloads.get(r.id, ()), duration)
+    present = dict(present or {})
+    _check_ids(ids, present, "present", every=False)
+    windows = {r.id: _window(r.id, present.get(r.id, (None, None)), duration) for r in robots}
 
     refs = {}
     for r, source in zip(robots, _robot_configs(cfg)):
@@ -116,7 +127,13 @@ def simulate_many(
         except FloorlocError as exc:
             raise type(exc)(f"robot {quote(r.id)}: {exc}") from None
     t = refs[ids[0]].t
-    check_footprints(robots, {i: ref.poses[:1] for i, ref in refs.items()}, t[:1], "start poses")
+    on = {rid: (t >= lo) & (t < hi) for rid, (lo, hi) in windows.items()}
+    if not all(mask.any() for mask in on.values()):
+        rid = next(i for i, mask in on.items() if not mask.any())
+        raise FloorlocError(f"present of {quote(rid)}: the window holds no frame at {rate:g} Hz")
+    # The robots on the floor from the start, before any motion is drawn (one put down later: the paths' check).
+    starts = {rid: ref.poses[:1] for rid, ref in refs.items()}
+    check_footprints(robots, starts, t[:1], "start poses", present={rid: mask[:1] for rid, mask in on.items()})
 
     dt = 1.0 / rate
     motion = cfg.motion
@@ -127,23 +144,24 @@ def simulate_many(
         truth[r.id], arrive[r.id], controls[r.id] = follow_reference(
             refs[r.id], noise, dt, speed, max_speed=motion.max_speed, max_yaw_rate=motion.max_yaw_rate, rng=rng
         )
-    check_footprints(robots, {i: wrapped_poses(p) for i, p in truth.items()}, t, "paths")
+    check_footprints(robots, {i: wrapped_poses(p) for i, p in truth.items()}, t, "paths", present=on)
 
     steps = {r.id: tuple(payloads.get(r.id, ())) for r in robots}
     mass = {r.id: total_mass(r, steps[r.id], t) for r in robots}
     true_readings = np.zeros((len(t), len(floor.sensor_ids)))
     for r in robots:
-        true_readings += robot_readings(floor, r, t, wrapped_poses(truth[r.id]), mass[r.id])
+        k = on[r.id]
+        true_readings[k] += robot_readings(floor, r, t[k], wrapped_poses(truth[r.id][k]), mass[r.id][k])
     if realistic:
-        readings = _hx711_readings(floor, robots, t, truth, arrive, steps, hx711 or HX711Model(), rng)
+        readings = _hx711_readings(floor, robots, t, truth, arrive, steps, windows, hx711 or HX711Model(), rng)
     else:
         readings = white_readings(true_readings, floor.noise_std, rng)
     runs = {}
     for r in robots:
-        arrays = [wrapped_poses(truth[r.id]), controls[r.id], mass[r.id], refs[r.id].poses]
+        arrays = [wrapped_poses(truth[r.id]), controls[r.id], mass[r.id], refs[r.id].poses, on[r.id]]
         for a in arrays:
             a.setflags(write=False)
-        runs[r.id] = RobotRun(*arrays, tuple(float(s[0]) for s in steps[r.id]), trajectories[r.id][0])
+        runs[r.id] = RobotRun(*arrays[:4], tuple(float(s[0]) for s in steps[r.id]), trajectories[r.id][0], arrays[4])
     for a in (t, readings):
         a.setflags(write=False)
     return MultiRun(t, readings, tuple(floor.sensor_ids), runs)
@@ -220,13 +238,23 @@ def footprints_overlap(poses_a: np.ndarray, hull_a: np.ndarray, poses_b: np.ndar
     return out
 
 
-def check_footprints(robots: Sequence[NamedRobot], poses: Mapping[str, np.ndarray], t: np.ndarray, what: str) -> None:
+def check_footprints(
+    robots: Sequence[NamedRobot],
+    poses: Mapping[str, np.ndarray],
+    t: np.ndarray,
+    what: str,
+    present: Mapping[str, np.ndarray] | None = None,
+) -> None:
     """FloorlocError (one line) naming the first two robots whose footprints (convex hulls of their wheels)
-    overlap at any of the times t (T,) [s], poses: id -> (T, 3) [m, m, rad]; ``what`` names the poses."""
+    overlap at any of the times t (T,) [s] at which both are on the floor (present: id -> (T,) bool, default
+    always); poses: id -> (T, 3) [m, m, rad]; ``what`` names the poses."""
     hulls = {r.id: footprint(r.wheels) for r in robots}
     for i, a in enumerate(robots):
         for b in robots[i + 1 :]:
-            hit = np.flatnonzero(footprints_overlap(poses[a.id], hulls[a.id], poses[b.id], hulls[b.id]))
+            hit = footprints_overlap(poses[a.id], hulls[a.id], poses[b.id], hulls[b.id])
+            if present is not None:
+                hit &= present[a.id] & present[b.id]
+            hit = np.flatnonzero(hit)
             if hit.size:
                 k = int(hit[0])
                 pa, pb = poses[a.id][k], poses[b.id][k]
@@ -268,17 +296,34 @@ def _check_steps(robot: NamedRobot, steps: Sequence[tuple[float, float]], durati
         last = when
 
 
-def _hx711_readings(floor, robots, t, truth, arrive, steps, model, rng) -> np.ndarray:
+def _hx711_readings(floor, robots, t, truth, arrive, steps, windows, model, rng) -> np.ndarray:
     """Every robot's load through the HX711 boards' unsynchronized conversions (``sim.sensors.hx711_readings``
     for several robots): each conversion reads the sum at its time, each robot's pose interpolated between
-    frames and its mass that of its latest payload step."""
+    frames, its mass that of its latest payload step, nothing while it is off the floor."""
     poses_at = {r.id: _pose_interpolator(t, truth[r.id], arrive[r.id]) for r in robots}
 
     def clean(times, channel):
         total = np.zeros(len(times))
         for r in robots:
-            poses = wrapped_poses(poses_at[r.id](times))
-            total += robot_readings(floor, r, times, poses, total_mass(r, steps[r.id], times))[:, channel]
+            lo, hi = windows[r.id]
+            k = (times >= lo) & (times < hi)
+            if k.any():
+                poses = wrapped_poses(poses_at[r.id](times[k]))
+                mass = total_mass(r, steps[r.id], times[k])
+                total[k] += robot_readings(floor, r, times[k], poses, mass)[:, channel]
         return total
 
     return hx711_frames(t, clean, floor.noise_std, model, rng)
+
+
+def _window(rid: str, window, duration: float) -> tuple[float, float]:
+    """(put down, lifted off) [s] of ``present``, None ends filled in (-inf, inf); FloorlocError when not
+    0 <= t_on < t_off <= duration."""
+    lo, hi = window
+    lo = -math.inf if lo is None else float(lo)
+    hi = math.inf if hi is None else float(hi)
+    if (math.isfinite(lo) and not 0.0 <= lo <= duration) or (math.isfinite(hi) and not 0.0 < hi <= duration):
+        raise FloorlocError(f"present of {quote(rid)}: times must lie in the run [0, {duration:g}] s")
+    if lo >= hi:
+        raise FloorlocError(f"present of {quote(rid)}: put down at {lo:g} s is not before lifted off at {hi:g} s")
+    return lo, hi
