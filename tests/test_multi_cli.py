@@ -290,14 +290,53 @@ def test_the_filter_localizes_both_robots_and_weighs_the_payload(tmp_path):
     res = invoke("localize", TWO, run / "frames.csv", "--controls", f"r1={run / 'controls_r1.csv'}",
                  "--particles", "400", "--seed", "1", "--out", est)  # fmt: skip
     assert res.exit_code == 0, res.output
-    res = invoke("evaluate", "--gt", run, "--est", est, "--json")
+    res = invoke("evaluate", TWO, "--gt", run, "--est", est, "--json")  # with the joint PCRB
     assert res.exit_code == 0, res.output
     figures = json.loads(res.stdout)["robots"]
     for rid in ("r1", "r2"):
         assert figures[rid]["converged_at"] is not None and figures[rid]["position_rmse_converged"] < 0.01
+        assert 0 < figures[rid]["pcrb_position_rms_converged"] < 0.005 and figures[rid]["rmse_over_pcrb"] < 3
     assert figures["r1"]["mass_error_max"] < 1e-9  # a known mass is used as given
     (change,) = figures["r2"]["mass_changes"]
     assert (change["before"], change["after"]) == (15.0, 19.0) and change["error_1s"] < 0.5
+    assert change["bound_1s"] > 0 and change["error_over_bound_1s"] is not None
+
+
+def _three_of_a_kind(tmp):
+    """The two-robot floor with three robots of r1's type, a, b and c."""
+    text = TWO.read_text()
+    head, motion = text.split("[[robots]]")[0], text[text.index("[motion]") :]
+    robot = (
+        '[[robots]]\nid = "{}"\nmass = 10.0\nwheels = [[0.15, 0.10], [0.15, -0.10], [-0.15, -0.10], [-0.15, 0.10]]\n'
+        "center_of_mass = [0.0, 0.0]\n\n"
+    )
+    path = tmp / "three.toml"
+    path.write_text(head + "".join(robot.format(i) for i in "abc") + motion)
+    return path
+
+
+def test_robots_put_down_and_lifted_off_are_tracked_by_auto(tmp_path):
+    three, run, tracks = _three_of_a_kind(tmp_path), tmp_path / "run", tmp_path / "tracks"
+    paths = {"a": [[0.4, 0.4], [0.4, 1.4]], "b": [[1.2, 1.4], [1.2, 0.4]], "c": [[2.0, 0.4], [2.0, 1.4]]}
+    spec = [f"--trajectory={i}=waypoints:{_waypoints(tmp_path, f'{i}.csv', w)}" for i, w in paths.items()]
+    res = invoke("simulate", three, *spec, "--present", "b=1:3", "--present", "c=2:", "--duration", "4", "--out", run)
+    assert res.exit_code == 0, res.output
+    t_b, _ = read_tum(run / "groundtruth_b.tum")  # its files hold the frames it is on the floor
+    assert (t_b[0], t_b[-1], len(read_mass(run / "mass_c.csv")[0])) == (1.0, 2.95, 41)
+    res = invoke("localize", three, run / "frames.csv", "--robots", "auto", "--particles", "300", "--out", tracks)
+    assert res.exit_code == 0, res.output
+    res = invoke("evaluate", "--gt", run, "--est", tracks, "--json")
+    assert res.exit_code == 0, res.output
+    figures = json.loads(res.stdout)
+    assert figures["tracks"] == {"track0": "a", "track1": "b", "track2": "c"} and figures["identity_switches"] == 0
+    assert figures["ospa_mean"] < 0.02
+
+
+def test_present_windows_out_of_the_run_are_refused(tmp_path):
+    res = invoke("simulate", TWO, *_two(tmp_path), "--present", "r2=3:1", "--duration", "2", "--out", tmp_path / "o")
+    assert res.exit_code == 1 and "present of 'r2': times must lie in the run [0, 2] s" in res.stderr
+    res = invoke("simulate", TWO, *_two(tmp_path), "--present", "r2=x", "--duration", "2", "--out", tmp_path / "o")
+    assert res.exit_code == 2 and "expected T0:T1" in res.stderr and not (tmp_path / "o").exists()
 
 
 def test_localize_auto_writes_tracks(tmp_path):

@@ -237,12 +237,13 @@ def evaluate_several(config, gt_dir, est_dir, controls, max_dt, offset, as_json)
     if by_id and len(by_id) < len(ids):
         missing = next(rid for rid in ids if rid not in by_id)
         raise FloorlocError(f"--est {est_dir}: no {missing}.tum for robot {quote(missing)} of {gt_dir}")
+    masses = {rid: read_mass(gt_dir / f"mass_{rid}.csv")[:2] for rid in ids if (gt_dir / f"mass_{rid}.csv").exists()}
     bounds = {}
     if config is not None:
         cfg = load_config(config)
         given = robot_values(controls, "--controls", ids)
         paths = {rid: Path(given[rid]) if rid in given else gt_dir / f"controls_{rid}.csv" for rid in ids}
-        bounds = joint_bounds(Floor(cfg), truth, paths)
+        bounds = joint_bounds(Floor(cfg), truth, paths, masses)
     elif controls:
         raise click.UsageError("--controls (for the joint PCRB) needs CONFIG")
 
@@ -251,12 +252,12 @@ def evaluate_several(config, gt_dir, est_dir, controls, max_dt, offset, as_json)
         for rid in ids:
             t_gt, gt = truth[rid]
             t_est, est = read_tum(est_dir / f"{rid}.tum")
-            figures = ev.evaluate_trajectory(t_gt, gt, t_est, est, max_dt, offset, bound=bounds.get(rid))
-            true_mass, est_mass = gt_dir / f"mass_{rid}.csv", est_dir / f"{rid}.mass.csv"
-            if true_mass.exists() and est_mass.exists():
-                t_m, m, _ = read_mass(true_mass)
+            bound = bounds.get(rid, {})
+            figures = ev.evaluate_trajectory(t_gt, gt, t_est, est, max_dt, offset, bound=bound.get("position"))
+            est_mass = est_dir / f"{rid}.mass.csv"
+            if rid in masses and est_mass.exists():
                 t_e, e, s = read_mass(est_mass)
-                figures |= mass_errors(t_m, m, t_e + offset, e, s)
+                figures |= mass_errors(*masses[rid], t_e + offset, e, s, bound=bound.get("mass_std"))
             summary["robots"][rid] = figures
     else:
         summary |= track_figures(truth, {k: read_tum(est_dir / f"{k}.tum") for k in tracks}, offset)
@@ -266,8 +267,11 @@ def evaluate_several(config, gt_dir, est_dir, controls, max_dt, offset, as_json)
     _print_several(Console(), summary, est_dir, gt_dir)
 
 
-def joint_bounds(floor: Floor, truth: dict, controls: dict[str, Path]) -> dict[str, np.ndarray]:
-    """Each robot's position bound (T,) [m] from the joint PCRB (all robots' states together) along the truth."""
+def joint_bounds(floor: Floor, truth: dict, controls: dict[str, Path], masses: dict) -> dict[str, dict]:
+    """id -> {"position": (T,) [m], "mass_std": (T,) [kg] or None}: each robot's bounds from the joint PCRB
+    (all robots' states together, ``evaluation.multi.joint_pcrb``) along the truth; masses: id -> (t, mass)
+    the true total masses (their steps restart the mass's information, as the filter's)."""
+    from floorloc.evaluation import frame_intervals
     from floorloc.evaluation.multi import joint_pcrb
     from floorloc.io.recordings import read_controls
     from floorloc.localization import Options, controls_for_frames
@@ -276,27 +280,53 @@ def joint_bounds(floor: Floor, truth: dict, controls: dict[str, Path]) -> dict[s
     if floor.cfg.robots is None or sorted(r.id for r in floor.robots) != sorted(ids):
         have = ", ".join(r.id for r in floor.robots) if floor.cfg.robots is not None else "one [robot]"
         raise FloorlocError(f"CONFIG's robots ({have}) are not the run's ({', '.join(ids)})")
-    u = {}
+    t = truth[ids[0]][0]
+    if any(len(truth[rid][0]) != len(t) or not np.array_equal(truth[rid][0], t) for rid in ids):
+        raise FloorlocError("the joint PCRB needs every robot on the floor at every frame (a run without --present)")
+    u, m, changes = {}, {}, {}
     for rid, path in controls.items():
         t_u, rows = read_controls(path)
-        u[rid] = controls_for_frames(truth[rid][0], t_u, rows)
-    covs = joint_pcrb(floor, robot_specs(floor), {rid: truth[rid][1] for rid in ids}, u, Options())
-    return {rid: np.sqrt(np.asarray(covs[rid])[:, 0, 0] + np.asarray(covs[rid])[:, 1, 1]) for rid in ids}
+        u[rid] = controls_for_frames(t, t_u, rows)
+        if rid in masses:
+            t_m, mass = masses[rid]
+            m[rid] = np.interp(t, t_m, mass)
+            changes[rid] = list(np.flatnonzero(np.diff(m[rid]) != 0) + 1)
+    bound = joint_pcrb(
+        floor,
+        robot_specs(floor),
+        {rid: truth[rid][1] for rid in ids},
+        u,
+        Options(),
+        frame_intervals(t),
+        masses=m,
+        mass_changes=changes,
+    )
+    out = {}
+    for rid in ids:
+        p = np.asarray(bound.pose[rid])
+        var = bound.mass_var.get(rid)
+        out[rid] = {
+            "position": np.sqrt(p[:, 0, 0] + p[:, 1, 1]),
+            "mass_std": None if var is None else np.sqrt(np.maximum(np.asarray(var), 0.0)),
+        }
+    return out
 
 
 def track_figures(truth: dict, tracks: dict, offset: float) -> dict:
-    """``--robots auto``'s tracks against the robots' truth: OSPA per frame (cut-off 0.1 m, order 2), its mean,
-    the identity switches, and which track followed which robot (``floorloc.evaluation.multi``)."""
+    """``--robots auto``'s tracks against the robots' truth (``floorloc.evaluation.multi``): the OSPA distance
+    per frame (cut-off 0.1 m, order 2) and its mean, the identity switches, and which track followed which robot
+    (the optimal assignment over the run)."""
     from floorloc.evaluation import multi
 
-    t = next(iter(truth.values()))[0]
-    series = multi.ospa_series(t, truth, {k: (te + offset, p) for k, (te, p) in tracks.items()})
+    est = {k: (te + offset, p) for k, (te, p) in tracks.items()}
+    t = np.unique(np.concatenate([te for te, _ in truth.values()]))
+    series = multi.ospa_series(t, truth, est)
     return {
-        "ospa_mean": float(np.nanmean(series)),
-        "identity_switches": int(
-            multi.identity_switches(t, truth, {k: (te + offset, p) for k, (te, p) in tracks.items()})
-        ),
+        "ospa_mean": float(np.mean(series)),
+        "ospa_max": float(np.max(series)),
+        "identity_switches": int(multi.identity_switches(t, truth, est)),
         "n_tracks": len(tracks),
+        "tracks": multi.match_tracks(truth, est, t=t),
     }
 
 
@@ -315,18 +345,23 @@ def _print_several(console, summary: dict, est_dir, gt_dir) -> None:
         console.print(table)
         for rid, f in robots.items():
             for c in f.get("mass_changes", []):
-                parts = [
-                    f"{k.removeprefix('error_')} after: {v:.3g} kg"
-                    for k, v in c.items()
-                    if k.startswith("error_") and "over" not in k and v is not None
-                ]
-                console.print(
-                    f"{rid}: payload {c['before']:g} -> {c['after']:g} kg at {c['t']:.3f} s; error " + ", ".join(parts)
-                )
-    for key in ("ospa_mean", "identity_switches", "n_tracks"):
-        if key in summary:
-            value = summary[key]
-            console.print(f"{key}: {value * 1e3:.4g} mm" if key == "ospa_mean" else f"{key}: {value}")
+                parts = []
+                for d in ("0.5s", "1s"):
+                    if c.get(f"error_{d}") is None:
+                        continue
+                    part = f"{c[f'error_{d}']:.3g} kg {d} after"
+                    if c.get(f"error_over_bound_{d}") is not None:
+                        part += f" ({c[f'error_over_bound_{d}']:.3g} x the bound)"
+                    parts.append(part)
+                change = f"{c['before']:g} -> {c['after']:g} kg at {c['t']:.3f} s"
+                console.print(f"{rid}: payload {change}: mass error " + (", ".join(parts) or "-"))
+    if "ospa_mean" in summary:
+        console.print(
+            f"tracks against robots: OSPA (cut-off 0.1 m, order 2) mean {summary['ospa_mean'] * 1e3:.4g} mm, "
+            f"max {summary['ospa_max'] * 1e3:.4g} mm; {summary['identity_switches']} identity switches; "
+            f"{summary['n_tracks']} tracks: "
+            + (", ".join(f"{k} -> {v}" for k, v in summary["tracks"].items()) or "none matched")
+        )
 
 
 def _mass_or(key, value) -> str:

@@ -25,14 +25,17 @@ def mass_errors(
     mass_est: np.ndarray,
     std_est: np.ndarray | None = None,
     delays=MASS_DELAYS,
+    bound: np.ndarray | None = None,
 ) -> dict:
     """Score an estimated mass against the truth.
 
     t_true (T,) [s], mass_true (T,) [kg]: the true total mass (a step function, held between samples).
     t_est (M,) [s], mass_est (M,) [kg], std_est (M,) [kg] or None: the estimate and its standard deviation.
     delays [s]: read the error this long after each change.
+    bound (T,) [kg]: the mass's PCRB (its standard deviation) at the true samples, e.g. the joint PCRB's.
     -> {"mass_rmse": over every estimate inside the truth's time [kg], "mass_error_max": [kg],
-    "mass_changes": [{"t", "before", "after", "error_<d>s", "std_<d>s" (with std), "error_over_std_<d>s"}, ...]},
+    "mass_changes": [{"t", "before", "after", "error_<d>s", "std_<d>s" and "error_over_std_<d>s" (with std),
+    "bound_<d>s" and "error_over_bound_<d>s" (with bound)}, ...]},
     each error |estimate - truth| at the first estimate at or after change + d (None past the estimate's end).
     """
     t_true, mass_true = np.asarray(t_true, dtype=float), np.asarray(mass_true, dtype=float)
@@ -58,5 +61,9 @@ def mass_errors(
                 s = float(np.asarray(std_est, dtype=float)[k])
                 change[f"std_{label}"] = s
                 change[f"error_over_std_{label}"] = float(err[k] / s) if s > 0 else None
+            if bound is not None:
+                b = float(np.asarray(bound, dtype=float)[min(int(np.searchsorted(t_true, t_est[k])), len(t_true) - 1)])
+                change[f"bound_{label}"] = b
+                change[f"error_over_bound_{label}"] = float(err[k] / b) if b > 0 else None
         out["mass_changes"].append(change)
     return out
