@@ -55,6 +55,8 @@ log = logging.getLogger(__name__)
 SUPPORT_TOL = 0.01
 #: Gauss-Seidel sweeps of a group of robots whose supports overlap.
 SWEEPS = 2
+#: Robots that each read more than this many sigma on a common sensor are updated jointly (``_units``).
+COUPLE_SIGMAS = 10.0
 #: Random walk of a robot's mass between payload changes [kg / sqrt(s)].
 MASS_RANDOM_WALK = 0.002
 #: A mass innovation beyond this many sigma is a payload change: the mass variance opens to the range.
@@ -272,6 +274,8 @@ class _Track:
     contrib_mean: np.ndarray | None = None  # (S,) expected readings of this robot [N]
     contrib_var: np.ndarray | None = None  # (S,) their variance [N^2]
     chi2: float = 0.0
+    chi2_dof: int = 1
+    unit: frozenset = frozenset()  # the tracks this cloud's rows are aligned with (a joint unit), itself included
     history: list = field(default_factory=list)
 
     def copy(self) -> _Track:
@@ -388,6 +392,78 @@ def _groups(tracks: list[_Track], n_sensors: int) -> list[list[int]]:
     return list(out.values())
 
 
+def _units(members: list[_Track], sigma: np.ndarray) -> list[list[int]]:
+    """Indices into members of the joint units: robots that each read more than COUPLE_SIGMAS sigma on a
+    common sensor, transitively (their errors couple; weaker overlaps are left to the sweeps)."""
+    strong = [np.abs(t.contrib_mean) > COUPLE_SIGMAS * sigma for t in members]
+    parent = list(range(len(members)))
+
+    def find(i):
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    for i in range(len(members)):
+        for j in range(i):
+            if (strong[i] & strong[j]).any():
+                parent[find(i)] = find(j)
+    out: dict[int, list[int]] = {}
+    for i in range(len(members)):
+        out.setdefault(find(i), []).append(i)
+    return list(out.values())
+
+
+def _joint_update(unit: list[_Track], z: np.ndarray, noise_var: np.ndarray, others: list[_Track]) -> None:
+    """Weigh a joint unit's aligned clouds (row p of every member is one joint particle) against z (S,) minus
+    the others' expected contributions, the members' masses (K,) marginalized together per joint particle
+    (readings linear in them: a K x K Gaussian), and set each member's weights (shared), mass and chi2."""
+    K, n = len(unit), len(unit[0].particles)
+    sens = np.unique(np.concatenate([t.sensors for t in unit]))
+    y = z[sens] - sum((o.contrib_mean[sens] for o in others), np.zeros(len(sens)))
+    var = noise_var[sens] + sum((o.contrib_var[sens] for o in others), np.zeros(len(sens)))
+    finite = np.isfinite(y)
+    y, wt = np.where(finite, y, 0.0), np.where(finite, 1.0 / var, 0.0)
+    U = np.zeros((K, n, len(sens)))
+    for i, t in enumerate(unit):
+        U[i][:, np.searchsorted(sens, t.sensors)] = t.F @ t.B.T
+    mu = np.array([t.prior_mass[0] for t in unit])
+    pv = np.array([t.prior_mass[1] for t in unit])
+    r = y - np.einsum("i,ins->ns", mu, U)
+    A = np.einsum("ins,s,jns->nij", U, wt, U)
+    b = np.einsum("ins,s,ns->ni", U, wt, r)
+    q = (r * r) @ wt
+    w0 = unit[0].weights(unit[0].prior_log_w)
+    for i, t in enumerate(unit):
+        lo, hi = t.spec.mass_range
+        a_bar, b_bar = float(w0 @ A[:, i, i]), float(w0 @ b[:, i])
+        if hi > lo and a_bar > 0 and (b_bar / a_bar) ** 2 > JUMP_SIGMAS**2 * (pv[i] + 1.0 / a_bar):
+            pv[i] = max(pv[i], ((hi - lo) / 2.0) ** 2 + (b_bar / a_bar) ** 2)
+    sq = np.sqrt(pv)
+    M = np.eye(K) + sq[None, :, None] * A * sq[None, None, :]
+    bp = sq * b
+    m_inv = np.linalg.inv(M)
+    sol = np.einsum("nij,nj->ni", m_inv, bp)
+    ll = -0.5 * (q - np.einsum("ni,ni->n", bp, sol)) - 0.5 * np.linalg.slogdet(M)[1]
+    ok = np.logical_and.reduce([t.ok for t in unit])
+    ll = np.where(ok, ll, -np.inf)
+    lw = unit[0].prior_log_w + ll
+    if not np.isfinite(lw).any():
+        lw = unit[0].prior_log_w.copy()
+    m_post = mu + sq * sol
+    v_post = sq**2 * np.einsum("nii->ni", m_inv)
+    top = np.max(lw)
+    w = np.exp(lw - top)
+    w /= w.sum()
+    best = int(np.argmax(ll))
+    for i, t in enumerate(unit):
+        lo, hi = t.spec.mass_range
+        m = float(w @ m_post[:, i])
+        v = float(w @ (v_post[:, i] + (m_post[:, i] - m) ** 2))
+        t.log_w, t.mass, t.mass_var = lw.copy(), (min(max(m, lo), hi) if hi > lo else m), v
+        t.chi2, t.chi2_dof = float(q[best]) if np.isfinite(q[best]) else np.inf, len(sens)
+
+
 # ---------------------------------------------------------------------- the filter
 
 
@@ -455,18 +531,54 @@ class MultiRobotFilter:
         self.log_evidence += self._predictive(z)
         for group in _groups(self.tracks, self.n_sensors):
             members = [self.tracks[i] for i in group]
-            sweeps = 1 if len(members) == 1 else self.sweeps
+            units = [[members[i] for i in u] for u in _units(members, np.sqrt(self.noise_var))]
+            for unit in units:
+                self._pair(unit)
+            sweeps = 1 if len(units) == 1 else self.sweeps
             for _ in range(sweeps):
+                for unit in units:
+                    others = [o for o in members if o not in unit]
+                    if len(unit) == 1:
+                        t = unit[0]
+                        up = _update(t, z, self.noise_var, others)
+                        t.log_w, t.mass, t.mass_var, t.chi2 = up.log_w, up.mass, up.mass_var, up.chi2
+                        t.chi2_dof = len(t.sensors)
+                    else:
+                        _joint_update(unit, z, self.noise_var, others)
+                    for t in unit:
+                        t.moments(self.n_sensors)
+            for unit in units:
+                w = unit[0].weights()
+                if effective_sample_size(w) < self.resample_threshold * self.n:
+                    idx = self.resample(w, self.rng)
+                    for t in unit:
+                        t.particles, t.log_w = t.particles[idx], np.zeros(self.n)
+                        t.F, t.ok = t.F[idx], t.ok[idx]
+
+    def _pair(self, unit: list[_Track]) -> None:
+        """Align the rows of a joint unit's clouds: the members already aligned (one earlier unit) keep their
+        rows, each other such block is permuted at random (independent clouds: any pairing is a draw of the
+        joint), and the joint prior weight of a row is the sum of the blocks' log weights."""
+        key = frozenset(t.id for t in unit)
+        if all(t.unit == key for t in unit):
+            return
+        blocks: dict[frozenset, list[_Track]] = {}
+        for t in unit:
+            blocks.setdefault(t.unit if len(unit) > 1 else key, []).append(t)
+        joint = np.zeros(self.n)
+        for b, (_, members) in enumerate(blocks.items()):
+            if b > 0 and len(unit) > 1:
+                perm = self.rng.permutation(self.n)
                 for t in members:
-                    up = _update(t, z, self.noise_var, [o for o in members if o is not t])
-                    t.log_w, t.mass, t.mass_var, t.chi2 = up.log_w, up.mass, up.mass_var, up.chi2
-                    t.moments(self.n_sensors)
-        for t in self.tracks:
-            w = t.weights()
-            if effective_sample_size(w) < self.resample_threshold * self.n:
-                idx = self.resample(w, self.rng)
-                t.particles, t.log_w = t.particles[idx], np.zeros(self.n)
-                t.F, t.ok = t.F[idx], t.ok[idx]
+                    t.particles, t.F, t.ok = t.particles[perm], t.F[perm], t.ok[perm]
+                    t.prior_log_w = t.prior_log_w[perm]
+                    t.log_w = t.log_w[perm]
+            joint = joint + members[0].prior_log_w
+        for t in unit:
+            t.unit = key
+            if len(unit) > 1:
+                t.prior_log_w = joint.copy()
+                t.log_w = joint.copy()
 
     def _predictive(self, z: np.ndarray) -> float:
         """log N(z; sum of the tracks' expected readings, noise + their spread), over the finite readings."""
@@ -522,6 +634,7 @@ class MultiRobotFilter:
             idx = np.concatenate([idx, idx[: self.n - len(idx)]])
         var = ((hi - lo) / 2.0) ** 2 if hi > lo else 0.0
         track = _Track(track_id, spec, motion, pf.particles[idx], np.zeros(self.n), mass, var, born=frame)
+        track.unit = frozenset([track_id])
         self.prepare(track)
         return track
 
@@ -575,7 +688,129 @@ class MultiRobotFilter:
             tr = self.search(sp, mo, base - done - later, ids[i], frame, mass=masses[i], center=found[i][2])
             if tr is not None:
                 tracks.append(tr)
+        if len(tracks) > 1:
+            for unit in _units(tracks, np.sqrt(self.noise_var)):
+                if len(unit) > 1:
+                    others = sum((t.contrib_mean for j, t in enumerate(tracks) if j not in unit), np.zeros(len(z)))
+                    self.joint_search([tracks[j] for j in unit], base - others)
         return tracks
+
+    def joint_search(self, unit: list[_Track], z: np.ndarray) -> None:
+        """Anneal the clouds of robots that share sensors together (one cloud of their joint state, rows
+        aligned), from around their current ones, on readings z (S,) that only they load: searched one after
+        the other, each took the other's first guess as given and the pair is off by centimetres."""
+        motion = _JointMotion(tuple(t.motion for t in unit))
+        meas = _JointMeasurement(self, unit)
+        init = _JointStart(unit, self.rng, START_SPREAD / 2)
+        pf = ParticleFilter(motion, meas, init, max(self.n, START_PARTICLES), self.rng, anneal=True)
+        pf.step(None, z, 0.0)
+        w = np.exp(pf.log_weights - pf.log_weights.max())
+        idx = self.resample(w / w.sum(), self.rng)[:: max(1, len(w) // self.n)][: self.n]
+        if len(idx) < self.n:
+            idx = np.concatenate([idx, idx[: self.n - len(idx)]])
+        key = frozenset(t.id for t in unit)
+        for t, cols in zip(unit, motion.columns):
+            t.particles = np.ascontiguousarray(pf.particles[idx][:, cols])
+            t.log_w = np.zeros(self.n)
+            t.unit = key
+            self.prepare(t)
+
+
+@dataclass(frozen=True)
+class _JointMotion:
+    """Only what the global search asks of a motion model, for the joint state of several robots."""
+
+    motions: tuple
+
+    @property
+    def columns(self) -> list[slice]:
+        out, o = [], 0
+        for m in self.motions:
+            out.append(slice(o, o + m.state_dim))
+            o += m.state_dim
+        return out
+
+    @property
+    def state_dim(self) -> int:
+        return sum(m.state_dim for m in self.motions)
+
+    @property
+    def angular_columns(self) -> tuple[int, ...]:
+        return tuple(c.start + a for c, m in zip(self.columns, self.motions) for a in m.angular_columns)
+
+
+class _JointMeasurement:
+    """The Gaussian likelihood of readings z (S,) for the joint states (N, sum D) of a unit's robots at their
+    current masses: their readings sum."""
+
+    def __init__(self, mf: MultiRobotFilter, unit: list[_Track]):
+        self.field, self.unit, self.noise_var = mf.field, unit, mf.noise_var
+        self.columns = _JointMotion(tuple(t.motion for t in unit)).columns
+
+    def predict(self, x: np.ndarray) -> np.ndarray:
+        return sum(self.field.pose_readings(x[:, c][:, :3], t.spec.wheels, t.mass * t.spec.unit_loads)
+                   for t, c in zip(self.unit, self.columns))  # fmt: skip
+
+    def log_likelihood(self, x: np.ndarray, z: np.ndarray) -> np.ndarray:
+        ok = np.isfinite(z)
+        h = self.predict(x)[:, ok]
+        ll = -0.5 * (((z[ok] - h) ** 2) @ (1.0 / self.noise_var[ok]))
+        return np.where(np.isfinite(ll), ll, -np.inf)
+
+    def chi2(self, x: np.ndarray, z: np.ndarray) -> np.ndarray:
+        return -2.0 * self.log_likelihood(x, z)
+
+    def n_used(self, z: np.ndarray) -> int:
+        return int(np.isfinite(z).sum())
+
+
+class _JointStart:
+    """Joint states drawn around each robot's cloud: headings uniform, its particles' velocities, positions its
+    mean centre of mass plus Gaussian spread [m]; a uniform prior (wheels on the floor are the likelihood's)."""
+
+    def __init__(self, unit: list[_Track], rng: np.random.Generator, spread: float):
+        self.unit, self.spread = unit, spread
+        self.columns = _JointMotion(tuple(t.motion for t in unit)).columns
+
+    def sample(self, n: int, z, rng: np.random.Generator):
+        parts, log_q = [], np.zeros(n)
+        for t in self.unit:
+            w = t.weights()
+            x = t.particles[rng.choice(len(w), size=n, p=w)].copy()
+            x[:, 2] = rng.uniform(0.0, 2 * np.pi, n)  # the heading found alone is not to be trusted
+            com = _com(t)
+            eps = rng.standard_normal((n, 2)) * self.spread
+            cx, cy = t.spec.center_of_mass
+            c, s = np.cos(x[:, 2]), np.sin(x[:, 2])
+            x[:, 0] = com[0] - (c * cx - s * cy) + eps[:, 0]
+            x[:, 1] = com[1] - (s * cx + c * cy) + eps[:, 1]
+            log_q += -0.5 * np.sum(eps**2, axis=1) / self.spread**2
+            parts.append(x)
+        return np.hstack(parts), -log_q
+
+    def log_prior(self, x: np.ndarray) -> np.ndarray:
+        return np.zeros(len(x))
+
+    def move_scale(self, x: np.ndarray) -> np.ndarray:
+        out = []
+        for c in self.columns:
+            xs = x[:, c]
+            two = 2.0 * xs[:, 2]
+            centre = np.arctan2(np.sin(two).mean(), np.cos(two).mean())
+            spread = np.array([*xs[:, :2].std(axis=0), wrap_angle(two - centre).std() / 2.0])
+            out.append(0.5 * np.maximum(spread, 1e-5))
+            if xs.shape[1] > 3:
+                out.append(np.zeros(xs.shape[1] - 3))
+        return np.concatenate(out)
+
+
+def _com(track: _Track) -> np.ndarray:
+    """The weighted mean centre of mass (2,) [m] of a track's cloud."""
+    w = track.weights()
+    cx, cy = track.spec.center_of_mass
+    x = track.particles
+    c, s = np.cos(x[:, 2]), np.sin(x[:, 2])
+    return np.array([w @ (x[:, 0] + c * cx - s * cy), w @ (x[:, 1] + s * cx + c * cy)])
 
 
 def _speed_bounds(motion) -> tuple[float, float]:
@@ -785,7 +1020,7 @@ def _retype(x: np.ndarray, state_dim: int) -> np.ndarray:
 
 
 def _lost(track: _Track) -> bool:
-    s = len(track.sensors)
+    s = track.chi2_dof
     return track.chi2 > s + LOST_SIGMAS * math.sqrt(2.0 * s) + LOST_MARGIN
 
 

@@ -1,0 +1,170 @@
+"""Several robots on one floor (filters.multi, evaluation.multi): mass, apart and sharing, OSPA, births."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from floorloc.config import load_config
+from floorloc.errors import FloorlocError
+from floorloc.evaluation.multi import identity_switches, joint_pcrb, match_tracks, ospa, ospa_series
+from floorloc.evaluation.pcrb import position_bound
+from floorloc.filters.multi import (
+    MultiRobotFilter,
+    RobotSpec,
+    _groups,
+    _update,
+    expected_readings,
+    localize_auto,
+    localize_many,
+)
+from floorloc.floor import Floor
+from floorloc.localization import Options, motion_model
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIGS = ROOT / "benchmarks" / "configs"
+DT = 0.05
+
+
+@pytest.fixture(scope="module")
+def floor():
+    return Floor(load_config(CONFIGS / "raised_floor_4x3.toml"))
+
+
+def straight(start, heading, v, w, n):
+    """Poses (n, 3) and controls (n, 2) of a robot driven by constant (v, w) from start, no motion noise."""
+    poses = np.empty((n, 3))
+    poses[0] = (*start, heading)
+    for k in range(1, n):
+        x, y, th = poses[k - 1]
+        poses[k] = (x + v * np.cos(th) * DT, y + v * np.sin(th) * DT, th + w * DT)
+    controls = np.tile([v, w], (n, 1)).astype(float)
+    controls[0] = 0.0
+    return poses, controls
+
+
+def noisy(floor, z, seed):
+    return z + np.random.default_rng(seed).standard_normal(z.shape) * floor.noise_std
+
+
+def test_mass_converges_to_truth_within_its_std(floor):
+    spec = RobotSpec.from_model(floor.robot, "r", payload=(0.0, 10.0))
+    poses, controls = straight((0.9, 0.8), 0.3, 0.08, 0.2, 30)
+    z = noisy(floor, expected_readings(floor, [spec], {"r": poses}, {"r": np.full(30, spec.mass + 3.0)}), 1)
+    res = localize_many(floor, [spec], DT * np.arange(30), z, {"r": controls}, Options(particles=400),
+                        np.random.default_rng(2))["r"]  # fmt: skip
+    err = res.mass[-1] - (spec.mass + 3.0)
+    assert 0 < res.mass_std[-1] < 0.05  # kg: the load cells weigh the robot to a few grams a frame
+    assert abs(err) < 3 * res.mass_std[-1]
+    assert np.hypot(*(res.poses[-1, :2] - poses[-1, :2])) < 0.005
+
+
+def test_robots_apart_are_updated_as_single_robots():
+    """On a floor where two robots read disjoint sensors, each cloud's weights from the frame of both equal those
+    from its own robot's readings alone: the groups are single robots and the others add nothing."""
+    floor = Floor(load_config(CONFIGS / "raised_floor_10x6.toml"))
+    specs = [RobotSpec.from_model(floor.robot, "a"), RobotSpec.from_model(floor.robot, "b")]
+    truth = {"a": np.array([[1.5, 1.5, 0.2]]), "b": np.array([[8.0, 4.2, -1.0]])}
+    both = noisy(floor, expected_readings(floor, specs, truth), 3)[0]
+    alone = both - expected_readings(floor, specs[1:], truth)[0]  # robot b's readings taken off
+    rng = np.random.default_rng(4)
+    mf = MultiRobotFilter(floor, 300, rng)
+    motion = motion_model(floor, Options(), True)
+    tracks = []
+    for s in specs:
+        p = truth[s.id] + rng.standard_normal((300, 3)) * [0.002, 0.002, 0.01]
+        tr = mf.search(s, motion, both, s.id, 0, center=truth[s.id][0, :2])
+        tr.particles, tr.log_w = p, np.zeros(300)
+        tr.prior_log_w, tr.prior_mass = tr.log_w, (s.mass, 0.0)
+        mf.prepare(tr)
+        tracks.append(tr)
+    mf.tracks = tracks
+    assert sorted(map(sorted, _groups(tracks, len(floor.sensor_ids)))) == [[0], [1]]
+    a = _update(tracks[0], both, mf.noise_var, [tracks[1]]).log_w
+    b = _update(tracks[0], alone, mf.noise_var, []).log_w
+    assert np.ptp(a) > 10  # the frame tells the particles apart
+    np.testing.assert_allclose(a - a.max(), b - b.max(), atol=1e-3)
+
+
+P = 600
+
+
+def test_robots_sharing_pedestals_track_near_the_joint_bound(floor):
+    """Two robots on neighbouring panels (the pedestals of their common seam carry both): each one's RMSE is
+    within 1.6 times its joint PCRB over a short run, and the bound is the joint one (coupled)."""
+    n = 40
+    specs = [RobotSpec.from_model(floor.robot, "a"), RobotSpec.from_model(floor.robot, "b")]
+    pa, ua = straight((0.95, 0.75), 0.0, 0.04, 0.3, n)
+    pb, ub = straight((1.45, 1.05), 2.0, 0.06, -0.2, n)
+    truth, ctrl = {"a": pa, "b": pb}, {"a": ua, "b": ub}
+    z = noisy(floor, expected_readings(floor, specs, truth), 5)
+    res = localize_many(floor, specs, DT * np.arange(n), z, ctrl, Options(particles=P), np.random.default_rng(6))
+    bound = joint_pcrb(floor, specs, truth, ctrl, Options(), DT)
+    shared = bound.full[:, 0:3, 3:6]
+    assert np.abs(shared[-1]).max() > 0  # the robots' errors are coupled through the shared pedestals
+    for key in ("a", "b"):
+        e = np.hypot(*(res[key].poses[10:, :2] - truth[key][10:, :2]).T)
+        b = position_bound(bound.pose[key][10:])
+        ratio = np.sqrt(np.mean(e**2)) / np.sqrt(np.mean(b**2))
+        assert ratio < 1.6
+
+
+def test_ospa_on_hand_made_sets():
+    assert ospa(np.zeros((0, 2)), np.zeros((0, 2))) == 0.0
+    assert ospa([[0.0, 0.0]], np.zeros((0, 2))) == pytest.approx(0.1)
+    assert ospa([[0.0, 0.0]], [[0.03, 0.04]]) == pytest.approx(0.05)
+    assert ospa([[0.0, 0.0]], [[3.0, 4.0]]) == pytest.approx(0.1)  # cut off
+    # Two robots, one track on the second: the missing one costs the cutoff.
+    assert ospa([[0.0, 0.0], [1.0, 0.0]], [[1.0, 0.03]]) == pytest.approx(np.sqrt((0.03**2 + 0.1**2) / 2))
+    # The assignment is the optimal one, not the nearest-first.
+    assert ospa([[0.0, 0.0], [0.05, 0.0]], [[0.05, 0.0], [0.1, 0.0]]) == pytest.approx(0.05)
+
+
+def test_ospa_series_matching_and_switches_on_hand_made_tracks():
+    t = np.arange(6) * 0.1
+    ra = (t, np.column_stack([t, np.zeros(6)]))
+    rb = (t, np.column_stack([t, np.full(6, 1.0)]))
+    # track x follows a, then jumps to b at frame 3 (and y the other way): an identity swap.
+    xa = np.where(np.arange(6)[:, None] < 3, ra[1], rb[1])
+    xb = np.where(np.arange(6)[:, None] < 3, rb[1], ra[1])
+    est = {"x": (t, xa), "y": (t, xb)}
+    assert identity_switches(t, {"a": ra, "b": rb}, est) == 2
+    assert identity_switches(t, {"a": ra, "b": rb}, {"x": ra, "y": rb}) == 0
+    assert match_tracks({"a": ra, "b": rb}, {"p": (t, rb[1] + 0.01), "q": ra}) == {"p": "b", "q": "a"}
+    late = {"x": (t[3:], ra[1][3:])}  # a track born at frame 3 on robot a; robot b never tracked
+    series = ospa_series(t, {"a": ra, "b": rb}, late)
+    np.testing.assert_allclose(series, [0.1, 0.1, 0.1, np.sqrt(0.1**2 / 2), np.sqrt(0.1**2 / 2), np.sqrt(0.1**2 / 2)])
+
+
+def test_a_robot_put_down_is_found(floor):
+    """--robots auto: one robot from the start, a second put down at t = 1 s: a new track within 0.2 s, on it."""
+    n = 36
+    spec = RobotSpec.from_model(floor.robot, "r")
+    specs = [RobotSpec.from_model(floor.robot, "a"), RobotSpec.from_model(floor.robot, "b")]
+    pa, _ = straight((0.5, 0.5), 0.0, 0.05, 0.0, n)
+    pb, _ = straight((1.8, 1.3), np.pi / 2, 0.0, 0.3, n)
+    t = DT * np.arange(n)
+    pb[t < 1.0] = np.nan
+    z = noisy(floor, expected_readings(floor, specs, {"a": pa, "b": pb}), 7)
+    res = localize_auto(floor, spec, t, z, Options(particles=400), np.random.default_rng(8))
+    assert sorted(res) == ["track0", "track1"]
+    assert res["track0"].t[0] == 0.0 and 1.0 <= res["track1"].t[0] <= 1.2
+    assert np.hypot(*(res["track1"].poses[-1, :2] - pb[-1, :2])) < 0.01
+    assert np.hypot(*(res["track0"].poses[-1, :2] - pa[-1, :2])) < 0.01
+
+
+@pytest.mark.parametrize(
+    ("call", "message"),
+    [
+        (lambda f, s: localize_many(f, [s, s], [0.0], np.zeros((1, 20)), {}, Options(), None), "more than one"),
+        (lambda f, s: localize_many(f, [s], [0.0], np.zeros((1, 20)), {"zz": None}, Options(), None), "'zz'"),
+        (lambda f, s: RobotSpec("q", s.wheels, s.unit_loads, 10.0, (5.0, 1.0)), "min > max"),
+    ],
+)
+def test_bad_input_is_one_line(floor, call, message):
+    spec = RobotSpec.from_model(floor.robot, "r")
+    with pytest.raises(FloorlocError, match=message) as info:
+        call(floor, spec)
+    assert "\n" not in str(info.value)
