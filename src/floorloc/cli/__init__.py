@@ -3,6 +3,7 @@
 * ``floor``: ``floor`` (a direct FEM solve) and ``bench`` (speed on this machine);
 * ``runs``: ``simulate``, ``demo``, ``localize``; ``evaluate``: ``evaluate``;
 * ``bench``: the hardware side: ``calibrate``, ``record``, ``live``, ``groundtruth``; ``fakeboard``: ``fake-board``;
+* ``multi``: what ``simulate``, ``localize``, ``evaluate`` and ``demo`` do for several robots (they hand over);
 * ``options``: what several commands share (option parsers, the default config, progress bars).
 
 Each command parses, checks every path it will write (``floorloc.io.files.check_output_*``) before any
