@@ -11,9 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from floorloc import evaluation as ev
 from floorloc.errors import FloorlocError
-from floorloc.evaluation.payload import mass_errors
+from floorloc.evaluation.robots import score_robots
 from floorloc.floor import Floor
 from floorloc.localization import Options
 from floorloc.sim.multi import MultiRun, simulate_many
@@ -33,7 +32,7 @@ class MultiDemo:
 
     run: the simulated run (every robot's truth, controls and true mass).
     estimates: id -> ``floorloc.filters.multi.TrackResult`` (poses, mass and its std over the run).
-    summaries: id -> ``evaluation.evaluate_trajectory``'s figures plus ``evaluation.payload.mass_errors``'.
+    summaries: id -> ``evaluation.robots.score_robots``' figures (today's, the mass after each payload change).
     payloads: id -> the payload steps ((t [s], kg), ...) simulated.
     """
 
@@ -102,9 +101,11 @@ def multi_demo(floor: Floor, duration: float, seed: int, particles: int = DEMO_P
     estimates = localize_many(
         floor, specs, run.t, run.readings, controls, Options(particles=particles), np.random.default_rng(seed + 1)
     )
-    summaries = {}
-    for rid, part in run.robots.items():
-        est = estimates[rid]
-        figures = ev.evaluate_trajectory(run.t, part.truth, est.t, est.poses, motion_start=float(run.t[0]))
-        summaries[rid] = figures | mass_errors(run.t, part.mass, est.t, est.mass, est.mass_std)
+    summaries = score_robots(
+        {rid: (run.t, part.truth) for rid, part in run.robots.items()},
+        {rid: (e.t, e.poses) for rid, e in estimates.items()},
+        {rid: (run.t, part.mass) for rid, part in run.robots.items()},
+        {rid: (e.t, e.mass, e.mass_std) for rid, e in estimates.items()},
+        motion_start=float(run.t[0]),
+    )
     return MultiDemo(run, estimates, summaries, payloads)

@@ -213,10 +213,10 @@ def evaluate_several(config, gt_dir, est_dir, controls, max_dt, offset, as_json)
 
     from rich.console import Console
 
-    from floorloc import evaluation as ev
     from floorloc.config import load_config
-    from floorloc.evaluation.payload import mass_errors
-    from floorloc.io.recordings import read_mass, read_tum
+    from floorloc.evaluation.robots import joint_bounds, score_robots, score_tracks
+    from floorloc.io.recordings import read_controls, read_mass, read_tum
+    from floorloc.localization import controls_for_frames
 
     if not math.isfinite(offset):
         raise FloorlocError(f"--offset must be a finite number of seconds (got {offset!r})")
@@ -240,94 +240,31 @@ def evaluate_several(config, gt_dir, est_dir, controls, max_dt, offset, as_json)
     masses = {rid: read_mass(gt_dir / f"mass_{rid}.csv")[:2] for rid in ids if (gt_dir / f"mass_{rid}.csv").exists()}
     bounds = {}
     if config is not None:
-        cfg = load_config(config)
+        fl = Floor(load_config(config))
+        if fl.cfg.robots is None:
+            raise FloorlocError(f"{config}: the joint PCRB needs the run's [[robots]] config (it has one [robot])")
         given = robot_values(controls, "--controls", ids)
-        paths = {rid: Path(given[rid]) if rid in given else gt_dir / f"controls_{rid}.csv" for rid in ids}
-        bounds = joint_bounds(Floor(cfg), truth, paths, masses)
+        u = {}
+        for rid in ids:
+            t_u, rows = read_controls(given.get(rid, gt_dir / f"controls_{rid}.csv"))
+            u[rid] = controls_for_frames(truth[rid][0], t_u, rows)
+        bounds = joint_bounds(fl, robot_specs(fl), truth, u, masses)
     elif controls:
         raise click.UsageError("--controls (for the joint PCRB) needs CONFIG")
 
     summary: dict = {"robots": {}}
     if by_id:
-        for rid in ids:
-            t_gt, gt = truth[rid]
-            t_est, est = read_tum(est_dir / f"{rid}.tum")
-            bound = bounds.get(rid, {})
-            figures = ev.evaluate_trajectory(t_gt, gt, t_est, est, max_dt, offset, bound=bound.get("position"))
-            est_mass = est_dir / f"{rid}.mass.csv"
-            if rid in masses and est_mass.exists():
-                t_e, e, s = read_mass(est_mass)
-                figures |= mass_errors(*masses[rid], t_e + offset, e, s, bound=bound.get("mass_std"))
-            summary["robots"][rid] = figures
+        estimates = {rid: read_tum(est_dir / f"{rid}.tum") for rid in ids}
+        est_masses = {
+            rid: read_mass(est_dir / f"{rid}.mass.csv") for rid in ids if (est_dir / f"{rid}.mass.csv").exists()
+        }
+        summary["robots"] = score_robots(truth, estimates, masses, est_masses, bounds, max_dt, offset)
     else:
-        summary |= track_figures(truth, {k: read_tum(est_dir / f"{k}.tum") for k in tracks}, offset)
+        summary |= score_tracks(truth, {k: read_tum(est_dir / f"{k}.tum") for k in tracks}, offset)
     if as_json:
         click.echo(json.dumps(summary))
         return
     _print_several(Console(), summary, est_dir, gt_dir)
-
-
-def joint_bounds(floor: Floor, truth: dict, controls: dict[str, Path], masses: dict) -> dict[str, dict]:
-    """id -> {"position": (T,) [m], "mass_std": (T,) [kg] or None}: each robot's bounds from the joint PCRB
-    (all robots' states together, ``evaluation.multi.joint_pcrb``) along the truth; masses: id -> (t, mass)
-    the true total masses (their steps restart the mass's information, as the filter's)."""
-    from floorloc.evaluation import frame_intervals
-    from floorloc.evaluation.multi import joint_pcrb
-    from floorloc.io.recordings import read_controls
-    from floorloc.localization import Options, controls_for_frames
-
-    ids = list(truth)
-    if floor.cfg.robots is None or sorted(r.id for r in floor.robots) != sorted(ids):
-        have = ", ".join(r.id for r in floor.robots) if floor.cfg.robots is not None else "one [robot]"
-        raise FloorlocError(f"CONFIG's robots ({have}) are not the run's ({', '.join(ids)})")
-    t = truth[ids[0]][0]
-    if any(len(truth[rid][0]) != len(t) or not np.array_equal(truth[rid][0], t) for rid in ids):
-        raise FloorlocError("the joint PCRB needs every robot on the floor at every frame (a run without --present)")
-    u, m, changes = {}, {}, {}
-    for rid, path in controls.items():
-        t_u, rows = read_controls(path)
-        u[rid] = controls_for_frames(t, t_u, rows)
-        if rid in masses:
-            t_m, mass = masses[rid]
-            m[rid] = np.interp(t, t_m, mass)
-            changes[rid] = list(np.flatnonzero(np.diff(m[rid]) != 0) + 1)
-    bound = joint_pcrb(
-        floor,
-        robot_specs(floor),
-        {rid: truth[rid][1] for rid in ids},
-        u,
-        Options(),
-        frame_intervals(t),
-        masses=m,
-        mass_changes=changes,
-    )
-    out = {}
-    for rid in ids:
-        p = np.asarray(bound.pose[rid])
-        var = bound.mass_var.get(rid)
-        out[rid] = {
-            "position": np.sqrt(p[:, 0, 0] + p[:, 1, 1]),
-            "mass_std": None if var is None else np.sqrt(np.maximum(np.asarray(var), 0.0)),
-        }
-    return out
-
-
-def track_figures(truth: dict, tracks: dict, offset: float) -> dict:
-    """``--robots auto``'s tracks against the robots' truth (``floorloc.evaluation.multi``): the OSPA distance
-    per frame (cut-off 0.1 m, order 2) and its mean, the identity switches, and which track followed which robot
-    (the optimal assignment over the run)."""
-    from floorloc.evaluation import multi
-
-    est = {k: (te + offset, p) for k, (te, p) in tracks.items()}
-    t = np.unique(np.concatenate([te for te, _ in truth.values()]))
-    series = multi.ospa_series(t, truth, est)
-    return {
-        "ospa_mean": float(np.mean(series)),
-        "ospa_max": float(np.max(series)),
-        "identity_switches": int(multi.identity_switches(t, truth, est)),
-        "n_tracks": len(tracks),
-        "tracks": multi.match_tracks(truth, est, t=t),
-    }
 
 
 def _print_several(console, summary: dict, est_dir, gt_dir) -> None:
