@@ -382,3 +382,22 @@ def test_demo_multi_draws_tracks_and_masses(tmp_path):
     assert np.array_equal(mass, np.where((t >= 2 / 3) & (t < 4 / 3), 19.0, 15.0))
     res = invoke("demo", "--scenario", "multi", "--trajectory", "circle", "--out", tmp_path / "d2")
     assert res.exit_code == 2 and "takes no --trajectory" in res.stderr and not (tmp_path / "d2").exists()
+
+
+def test_evaluate_and_demo_refuse_in_one_line(tmp_path, stand_in):
+    run, est = tmp_path / "run", tmp_path / "est"
+    assert invoke("simulate", TWO, *_two(tmp_path), "--duration", "1", "--out", run).exit_code == 0
+    assert invoke("localize", TWO, run / "frames.csv", "--out", est).exit_code == 0
+    cases = [
+        (["evaluate", EXAMPLES / "raised_floor.toml", "--gt", run, "--est", est], "needs the run's [[robots]] config"),
+        (["evaluate", "--gt", run, "--est", est / "r1.tum"], "expected a folder"),
+        (["evaluate", "--gt", tmp_path, "--est", est], "no groundtruth_<id>.tum in the folder"),
+        (["demo", "--scenario", "multi", EXAMPLES / "raised_floor.toml", "--out", tmp_path / "d"], "needs a config"),
+        (["evaluate", "--gt", run, "--est", est], "no r2.tum for robot 'r2'"),
+    ]
+    for args, message in cases:
+        if "r2.tum" in message:
+            (est / "r2.tum").unlink()
+        res = invoke(*args)
+        assert res.exit_code == 1 and len(res.stderr.splitlines()) == 1 and message in res.stderr, res.output
+    assert not (tmp_path / "d").exists()
