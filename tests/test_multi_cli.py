@@ -273,8 +273,9 @@ def test_localize_and_evaluate_several_robots(tmp_path, stand_in):
     t, m, s = read_mass(est / "r2.mass.csv")
     assert np.all(m == 15.0) and np.all(s == 0.5)
 
-    res = invoke("evaluate", "--gt", run, "--est", est, "--json")
+    res = invoke("evaluate", "--gt", run, "--est", est, "--json", "--plot", tmp_path / "plots")
     assert res.exit_code == 0, res.output
+    assert (tmp_path / "plots" / "multi.png").read_bytes()[:4] == b"\x89PNG"
     figures = json.loads(res.stdout)["robots"]
     assert figures["r1"]["position_rmse"] == 0.0 and figures["r2"]["n"] == 61
     (change,) = figures["r2"]["mass_changes"]  # the stand-in never saw the 4 kg

@@ -284,12 +284,13 @@ def pedestal_figure(cfg, load_points, load_forces, readings, path, footprint=Non
 ROBOT_COLOURS = ("tab:blue", "tab:red", "tab:green", "tab:purple", "tab:orange", "tab:brown", "tab:cyan", "tab:olive")
 
 
-def multi_robot_figure(cfg, t, truths: dict, estimates: dict, masses: dict, path, changes: dict | None = None) -> Path:
+def multi_robot_figure(cfg, truths: dict, estimates: dict, masses: dict, path, changes: dict | None = None) -> Path:
     """Several robots on one floor: every robot's true and estimated track over the floor (panel seams dashed,
     load cells), and each robot's estimated total mass over time against the truth.
 
-    t (T,) [s]; truths, estimates: id -> (T, 3) [m, m, rad]; masses: id -> (true (T,), estimate (T,), std (T,))
-    [kg]; changes: id -> the times [s] of its payload changes (marked).
+    truths, estimates: id -> (t (T,) [s], poses (T, 3) [m, m, rad]); masses: id -> ((t, true mass (T,) [kg]),
+    (t, estimate (T,) [kg], std (T,) [kg] or None)), either None when not known; changes: id -> the times [s]
+    of its payload changes (marked).
     """
     fig = Figure(figsize=(12.0, 5.2), layout="constrained")
     ax, axm = fig.subplots(1, 2, width_ratios=[1.2, 1.0])
@@ -302,14 +303,18 @@ def multi_robot_figure(cfg, t, truths: dict, estimates: dict, masses: dict, path
             ax.plot([0, nx * px], [j * py, j * py], "--", color="0.75", lw=0.7, zorder=0)
     for k, rid in enumerate(truths):
         c = ROBOT_COLOURS[k % len(ROBOT_COLOURS)]
-        truth, est = truths[rid], estimates[rid]
+        truth, est = truths[rid][1], estimates[rid][1]
         ax.plot(truth[:, 0], truth[:, 1], "-", color=c, lw=3.0, alpha=0.35, label=f"{rid} truth")
         ax.plot(est[:, 0], est[:, 1], "-", color=c, lw=1.0, label=f"{rid} estimate")
         ax.plot(truth[0, 0], truth[0, 1], "o", color=c, ms=6, mec="black")
-        true_m, est_m, std_m = (np.asarray(a, dtype=float) for a in masses[rid])
-        axm.plot(t, true_m, "--", color=c, lw=1.5, label=f"{rid} true")
-        axm.plot(t, est_m, "-", color=c, lw=1.0, label=f"{rid} estimate")
-        axm.fill_between(t, est_m - 2 * std_m, est_m + 2 * std_m, color=c, alpha=0.2, lw=0)
+        true_m, est_m = masses.get(rid, (None, None))
+        if true_m is not None:
+            axm.plot(true_m[0], true_m[1], "--", color=c, lw=1.5, label=f"{rid} true")
+        if est_m is not None:
+            t_e, m_e, std = (None if a is None else np.asarray(a, dtype=float) for a in est_m)
+            axm.plot(t_e, m_e, "-", color=c, lw=1.0, label=f"{rid} estimate")
+            if std is not None:
+                axm.fill_between(t_e, m_e - 2 * std, m_e + 2 * std, color=c, alpha=0.2, lw=0)
         for when in (changes or {}).get(rid, ()):
             axm.axvline(when, color=c, lw=0.6, ls=":")
     ax.set_xlabel("x [m]")
@@ -318,6 +323,7 @@ def multi_robot_figure(cfg, t, truths: dict, estimates: dict, masses: dict, path
     axm.set_xlabel("t [s]")
     axm.set_ylabel("total mass [kg] (band: ±2 std)")
     axm.set_title("Each robot's mass, weighed by the floor", fontsize=9)
+    axm.ticklabel_format(axis="y", useOffset=False)  # a known mass is a flat line at its kg, not 1e-11 + 10
     axm.grid(True, alpha=0.3)
     axm.legend(fontsize=8)
     return _save(fig, path)

@@ -68,7 +68,7 @@ from floorloc.io.files import check_output_dir
     "--plot",
     "plot_dir",
     type=FOLDER,
-    help="Write trajectory.png and errors.png (truth against estimate) here.",
+    help="Write trajectory.png and errors.png (truth against estimate) here; several robots: multi.png.",
 )
 @options.json_flag()
 def evaluate(
@@ -99,9 +99,9 @@ def evaluate(
     if Path(gt_path).is_dir():  # a run of several robots against localize's folder
         from floorloc.cli.multi import evaluate_several
 
-        if align or interpolate or plot_dir:
-            raise click.UsageError("--align, --interpolate and --plot score one trajectory, not --gt/--est folders")
-        return evaluate_several(config, gt_path, est_path, controls, max_dt, offset, as_json)
+        if align or interpolate:
+            raise click.UsageError("--align and --interpolate score one trajectory, not --gt/--est folders")
+        return evaluate_several(config, gt_path, est_path, controls, max_dt, offset, as_json, plot_dir)
     if len(controls) > 1:
         raise click.UsageError("one trajectory takes one --controls FILE")
     controls = controls[0] if controls else None

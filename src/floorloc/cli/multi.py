@@ -204,7 +204,11 @@ def localize_several(cfg, frames, controls, robots, method, seed, out, opts) -> 
 # ----------------------------------------------------------------------------- evaluate
 
 
-def evaluate_several(config, gt_dir, est_dir, controls, max_dt, offset, as_json) -> None:
+#: The figure ``evaluate --plot DIR`` draws for several robots.
+MULTI_FIGURE = "multi.png"
+
+
+def evaluate_several(config, gt_dir, est_dir, controls, max_dt, offset, as_json, plot_dir=None) -> None:
     """``floorloc evaluate --gt DIR --est DIR``: a run of several robots (``simulate`` with [[robots]]) against
     ``localize``'s folder: per robot today's figures, matched by id, and its mass after each payload change; or,
     against ``--robots auto``'s tracks, the OSPA distance per frame and the identity switches.  CONFIG adds the
@@ -220,6 +224,7 @@ def evaluate_several(config, gt_dir, est_dir, controls, max_dt, offset, as_json)
 
     if not math.isfinite(offset):
         raise FloorlocError(f"--offset must be a finite number of seconds (got {offset!r})")
+    check_output_dir(plot_dir, "--plot", files=(MULTI_FIGURE,))
     gt_dir, est_dir = Path(gt_dir), Path(est_dir)
     if not est_dir.is_dir():
         raise FloorlocError(f"--est {est_dir}: expected a folder (localize's --out for several robots), as --gt is")
@@ -253,18 +258,34 @@ def evaluate_several(config, gt_dir, est_dir, controls, max_dt, offset, as_json)
         raise click.UsageError("--controls (for the joint PCRB) needs CONFIG")
 
     summary: dict = {"robots": {}}
+    names = ids if by_id else tracks
+    estimates = {k: read_tum(est_dir / f"{k}.tum") for k in names}
+    est_masses = {k: read_mass(est_dir / f"{k}.mass.csv") for k in names if (est_dir / f"{k}.mass.csv").exists()}
     if by_id:
-        estimates = {rid: read_tum(est_dir / f"{rid}.tum") for rid in ids}
-        est_masses = {
-            rid: read_mass(est_dir / f"{rid}.mass.csv") for rid in ids if (est_dir / f"{rid}.mass.csv").exists()
-        }
         summary["robots"] = score_robots(truth, estimates, masses, est_masses, bounds, max_dt, offset)
     else:
-        summary |= score_tracks(truth, {k: read_tum(est_dir / f"{k}.tum") for k in tracks}, offset)
+        summary |= score_tracks(truth, estimates, offset)
+    if plot_dir is not None:
+        _several_plot(config, truth, estimates, masses, est_masses, offset, summary.get("tracks"), plot_dir)
     if as_json:
         click.echo(json.dumps(summary))
         return
     _print_several(Console(), summary, est_dir, gt_dir)
+
+
+def _several_plot(config, truth, estimates, masses, est_masses, offset, matched, plot_dir) -> None:
+    """multi.png in plot_dir: the estimates (by id, or tracks drawn beside the robot each followed, ``matched``:
+    track -> robot) over the floor of ``config`` (None: no floor drawn), and the masses over time."""
+    from floorloc import plots
+    from floorloc.config import load_config
+
+    shown = {k: (te + offset, p) for k, (te, p) in estimates.items()}
+    robot_of = {k: k for k in shown} if matched is None else dict(matched)
+    truths = {k: truth[robot_of[k]] for k in shown if k in robot_of}
+    mass = {k: (masses.get(robot_of.get(k)), est_masses.get(k)) for k in truths}
+    Path(plot_dir).mkdir(parents=True, exist_ok=True)
+    cfg = load_config(config) if config is not None else None
+    plots.multi_robot_figure(cfg, truths, {k: shown[k] for k in truths}, mass, Path(plot_dir) / MULTI_FIGURE)
 
 
 def _print_several(console, summary: dict, est_dir, gt_dir) -> None:
@@ -366,12 +387,12 @@ def demo_several(config, duration, seed, out) -> None:
         )
     console.print(table)
     figure = io.BytesIO()
+    est = found.estimates
     plots.multi_robot_figure(
         cfg,
-        run.t,
-        {rid: part.truth for rid, part in run.robots.items()},
-        {rid: found.estimates[rid].poses for rid in ids},
-        {rid: (run.robots[rid].mass, found.estimates[rid].mass, found.estimates[rid].mass_std) for rid in ids},
+        {rid: (run.t, part.truth) for rid, part in run.robots.items()},
+        {rid: (est[rid].t, est[rid].poses) for rid in ids},
+        {rid: ((run.t, run.robots[rid].mass), (est[rid].t, est[rid].mass, est[rid].mass_std)) for rid in ids},
         figure,
         changes={rid: part.payload_times for rid, part in run.robots.items()},
     )
