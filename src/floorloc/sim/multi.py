@@ -148,7 +148,7 @@ def simulate_many(
 
     steps = {r.id: tuple(payloads.get(r.id, ())) for r in robots}
     mass = {r.id: total_mass(r, steps[r.id], t) for r in robots}
-    true_readings = np.zeros((len(t), len(floor.sensor_ids)))
+    true_readings = np.zeros((len(t), len(floor.sensor_ids)))  # also the check that every wheel is on the floor
     for r in robots:
         k = on[r.id]
         true_readings[k] += robot_readings(floor, r, t[k], wrapped_poses(truth[r.id][k]), mass[r.id][k])
