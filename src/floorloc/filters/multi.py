@@ -63,7 +63,7 @@ MASS_RANDOM_WALK = 0.002
 JUMP_SIGMAS = 6.0
 #: Identity hypotheses (assignments of the clouds found at the start to the robots) this many nats below the
 #: best are dropped; with more robots than ``MAX_HYPOTHESIS_ROBOTS`` only the first assignment is run.
-HYPOTHESIS_MARGIN = 20.0
+HYPOTHESIS_MARGIN = 200.0
 MAX_HYPOTHESIS_ROBOTS = 3
 #: Births: the residual load of the load cells exceeds this fraction of a robot's weight for BIRTH_FRAMES.
 BIRTH_FRACTION = 0.5
@@ -80,6 +80,13 @@ CENTER_HEADINGS = 6
 #: Particles of the global search (annealed, then thinned to the track's count): a heading is found at rest
 #: only by a cloud dense enough that the annealing's moves do not settle in a wrong one.
 START_PARTICLES = 10_000
+#: A new track keeps the global search's START_PARTICLES until its cloud has been compact (position spread
+#: < SETTLE_POSITION [m], heading spread modulo pi < SETTLE_HEADING [rad]) for SETTLE_FRAMES frames, then is
+#: thinned to the tracking count: at rest a robot's heading is weakly seen, and a smaller cloud loses the
+#: right heading before motion shows it.
+SETTLE_POSITION = 0.003
+SETTLE_HEADING = 0.05
+SETTLE_FRAMES = 10
 #: Coordinate-descent rounds of the grid poses when several robots are searched for at once.
 START_ROUNDS = 3
 #: Lost: a track's best particle's chi-square over its support exceeds S + LOST_SIGMAS sqrt(2 S) + LOST_MARGIN
@@ -275,6 +282,7 @@ class _Track:
     contrib_var: np.ndarray | None = None  # (S,) their variance [N^2]
     chi2: float = 0.0
     chi2_dof: int = 1
+    settled: int = 0  # frames in a row its cloud has been compact (``_settled``)
     unit: frozenset = frozenset()  # the tracks this cloud's rows are aligned with (a joint unit), itself included
     history: list = field(default_factory=list)
 
@@ -368,6 +376,18 @@ def _update(track: _Track, z: np.ndarray, noise_var: np.ndarray, others: list[_T
         m = min(max(m, lo), hi)
     best = int(np.argmax(ll))
     return _Update(lw, m, v, evidence, float(q[best]) if np.isfinite(q[best]) else np.inf)
+
+
+def _settled(track: _Track) -> bool:
+    """A compact cloud: position spread under SETTLE_POSITION and heading spread (modulo a half turn, which
+    only motion tells apart) under SETTLE_HEADING."""
+    w = track.weights()
+    x = track.particles
+    if np.sqrt(np.sum(w @ (x[:, :2] - w @ x[:, :2]) ** 2)) >= SETTLE_POSITION:
+        return False
+    two = 2.0 * x[:, 2]
+    r = np.hypot(w @ np.cos(two), w @ np.sin(two))
+    return np.sqrt(max(-2.0 * np.log(max(r, 1e-300)), 0.0)) / 2.0 < SETTLE_HEADING
 
 
 def _groups(tracks: list[_Track], n_sensors: int) -> list[list[int]]:
@@ -549,10 +569,16 @@ class MultiRobotFilter:
                         t.moments(self.n_sensors)
             for unit in units:
                 w = unit[0].weights()
-                if effective_sample_size(w) < self.resample_threshold * self.n:
+                idx = None
+                if effective_sample_size(w) < self.resample_threshold * len(w):
                     idx = self.resample(w, self.rng)
+                for t in unit:
+                    t.settled = t.settled + 1 if _settled(t) else 0
+                if len(w) > self.n and all(t.settled >= SETTLE_FRAMES for t in unit):
+                    idx = self.resample(w, self.rng)[:: len(w) // self.n][: self.n]  # thin to the tracking count
+                if idx is not None:
                     for t in unit:
-                        t.particles, t.log_w = t.particles[idx], np.zeros(self.n)
+                        t.particles, t.log_w = t.particles[idx], np.zeros(len(idx))
                         t.F, t.ok = t.F[idx], t.ok[idx]
 
     def _pair(self, unit: list[_Track]) -> None:
@@ -562,13 +588,19 @@ class MultiRobotFilter:
         key = frozenset(t.id for t in unit)
         if all(t.unit == key for t in unit):
             return
+        size = min(len(t.particles) for t in unit)
+        for t in unit:  # a cloud still at its start's count is thinned to the others'
+            if len(t.particles) > size:
+                idx = self.resample(t.weights(t.prior_log_w), self.rng)[:: len(t.particles) // size][:size]
+                t.particles, t.F, t.ok = t.particles[idx], t.F[idx], t.ok[idx]
+                t.prior_log_w = t.log_w = np.zeros(size)
         blocks: dict[frozenset, list[_Track]] = {}
         for t in unit:
             blocks.setdefault(t.unit if len(unit) > 1 else key, []).append(t)
-        joint = np.zeros(self.n)
+        joint = np.zeros(size)
         for b, (_, members) in enumerate(blocks.items()):
             if b > 0 and len(unit) > 1:
-                perm = self.rng.permutation(self.n)
+                perm = self.rng.permutation(size)
                 for t in members:
                     t.particles, t.F, t.ok = t.particles[perm], t.F[perm], t.ok[perm]
                     t.prior_log_w = t.prior_log_w[perm]
@@ -629,11 +661,9 @@ class MultiRobotFilter:
         pf = ParticleFilter(motion, meas, init, max(self.n, START_PARTICLES), self.rng, anneal=True)
         pf.step(None, z_residual, 0.0)
         w = np.exp(pf.log_weights - pf.log_weights.max())
-        idx = self.resample(w / w.sum(), self.rng)[:: max(1, len(w) // self.n)][: self.n]
-        if len(idx) < self.n:
-            idx = np.concatenate([idx, idx[: self.n - len(idx)]])
+        idx = self.resample(w / w.sum(), self.rng)
         var = ((hi - lo) / 2.0) ** 2 if hi > lo else 0.0
-        track = _Track(track_id, spec, motion, pf.particles[idx], np.zeros(self.n), mass, var, born=frame)
+        track = _Track(track_id, spec, motion, pf.particles[idx], np.zeros(len(idx)), mass, var, born=frame)
         track.unit = frozenset([track_id])
         self.prepare(track)
         return track
@@ -705,13 +735,11 @@ class MultiRobotFilter:
         pf = ParticleFilter(motion, meas, init, max(self.n, START_PARTICLES), self.rng, anneal=True)
         pf.step(None, z, 0.0)
         w = np.exp(pf.log_weights - pf.log_weights.max())
-        idx = self.resample(w / w.sum(), self.rng)[:: max(1, len(w) // self.n)][: self.n]
-        if len(idx) < self.n:
-            idx = np.concatenate([idx, idx[: self.n - len(idx)]])
+        idx = self.resample(w / w.sum(), self.rng)
         key = frozenset(t.id for t in unit)
         for t, cols in zip(unit, motion.columns):
             t.particles = np.ascontiguousarray(pf.particles[idx][:, cols])
-            t.log_w = np.zeros(self.n)
+            t.log_w = np.zeros(len(idx))
             t.unit = key
             self.prepare(t)
 
