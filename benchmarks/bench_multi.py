@@ -16,9 +16,10 @@ deaths, and the cost of a step against the number of robots.
   over its bound (the joint PCRB's, with the information restarted at the step); the position RMSE in the
   second before and after each step.
 * auto: three robots of the config's type, no controls, ``localize_auto``; each drives random waypoints in
-  its third of the floor (centres >= 0.4 m apart) and is put down and lifted off at random times over 60 s.
-  Mean OSPA (cutoff 0.1 m, order 2) outside the 1 s after each event; identity switches; how long after each
-  put-down a track is within 5 mm of the robot, after each lift-off until the track count is right again.
+  its third of the floor (x in [0.25, 0.6], [1.0, 1.4], [1.8, 2.15] m: centres >= 0.4 m apart) and is put down
+  and lifted off at random times over 60 s.  Mean OSPA (cutoff 0.1 m, order 2) outside the 1 s after each
+  event; identity switches; how long after each put-down a track is within 5 mm of the robot, after each
+  lift-off until the track count is right again.
 * scale: 1-10 robots far apart on a 10.2 m x 6 m raised floor (benchmarks/configs/raised_floor_10x6.toml,
   198 pedestal cells), --particles per robot, known controls, the tracks started on the truth: the mean time
   of one full ``MultiRobotFilter.step`` (propagate, update, resample every robot) on one core.
@@ -195,7 +196,7 @@ def births(seed: int, particles: int) -> dict:
     specs = [RobotSpec.from_model(floor.robot, f"r{i}") for i in range(3)]
     truth, events = {}, []
     for i, s in enumerate(specs):
-        lo, hi = 0.8 * i + 0.2, 0.8 * i + 0.6
+        lo, hi = ((0.25, 0.6), (1.0, 1.4), (1.8, 2.15))[i]
         pts = [[rng.uniform(lo, hi), rng.uniform(0.3, 1.5)] for _ in range(25)]
         t, p, _ = drive(cfg, pts, duration, 0.08, rng)
         down = 0.0 if i == 0 else rng.uniform(0.0, 15.0)
@@ -227,7 +228,7 @@ def births(seed: int, particles: int) -> dict:
             continue
         k0 = int(np.searchsorted(t, te - 1e-9))
         if kind == "down":
-            d = np.min([np.hypot(*(p - truth[rid][:, :2]).T) for p in est_pos.values()], axis=0)
+            d = np.fmin.reduce([np.hypot(*(p - truth[rid][:, :2]).T) for p in est_pos.values()], axis=0)
             hit = np.flatnonzero(d[k0:] < 0.005)
         else:
             hit = np.flatnonzero(n_est[k0:] == n_true[k0:])

@@ -131,7 +131,8 @@ def match_tracks(truth: dict, est: dict, cutoff: float = 0.1, t=None, max_dt: fl
 def identity_switches(t, truth: dict, est: dict, cutoff: float = 0.1, max_dt: float | None = None) -> int:
     """How many times, over the frame times t (T,) [s], a robot's assigned track changes from one track to
     another (per frame the optimal assignment of the tracks present to the robots present, pairs farther than
-    cutoff [m] apart left unassigned; a robot's frames without a track do not count as a change)."""
+    cutoff [m] apart left unassigned; a robot's frames without a track do not count as a change, and a robot
+    absent from the truth, lifted off, starts afresh when put down again: any track may then take it)."""
     t = np.asarray(t, dtype=float).ravel()
     a, b = positions_at(t, truth, max_dt), positions_at(t, est, max_dt)
     last: dict = {}
@@ -139,6 +140,8 @@ def identity_switches(t, truth: dict, est: dict, cutoff: float = 0.1, max_dt: fl
     for k in range(len(t)):
         ta = [key for key, p in a.items() if np.isfinite(p[k]).all()]
         tb = [key for key, p in b.items() if np.isfinite(p[k]).all()]
+        for key in [x for x in last if x not in ta]:  # a robot lifted off: put down again, it is a new one
+            del last[key]
         if not ta or not tb:
             continue
         d = np.linalg.norm(np.array([a[x][k] for x in ta])[:, None] - np.array([b[y][k] for y in tb])[None], axis=2)
