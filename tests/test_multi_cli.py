@@ -375,12 +375,12 @@ def test_localize_refuses_in_one_line_and_writes_nothing(tmp_path, args, code, m
 
 def test_demo_multi_draws_tracks_and_masses(tmp_path):
     out = tmp_path / "demo"
-    res = invoke("demo", "--scenario", "multi", "--duration", "2", "--out", out)
+    res = invoke("demo", "--scenario", "multi", "--duration", "1", "--out", out)
     assert res.exit_code == 0, res.output
     assert (out / "multi.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert {p.name for p in (out / "estimates").iterdir()} == {"r1.tum", "r1.mass.csv", "r2.tum", "r2.mass.csv"}
     t, mass, _ = read_mass(out / "run" / "mass_r2.csv")  # r2 picks up 4 kg at a third of the run
-    assert np.array_equal(mass, np.where((t >= 2 / 3) & (t < 4 / 3), 19.0, 15.0))
+    assert np.array_equal(mass, np.where((t >= 1 / 3) & (t < 2 / 3), 19.0, 15.0))
     res = invoke("demo", "--scenario", "multi", "--trajectory", "circle", "--out", tmp_path / "d2")
     assert res.exit_code == 2 and "takes no --trajectory" in res.stderr and not (tmp_path / "d2").exists()
 
