@@ -358,9 +358,10 @@ def test_localize_auto_writes_tracks(tmp_path):
         (lambda r, t: ["--controls", f"r9={r / 'controls_r1.csv'}", "--out", t / "e"], 1, "--controls r9="),
         (lambda r, t: ["--controls", f"{r / 'controls_r1.csv'}", "--out", t / "e"], 2, "expected ID=VALUE"),
         (lambda r, t: ["--method", "ekf", "--out", t / "e"], 2, "particle filter (pf) only"),
+        (lambda r, t: ["--out", t / "e.tum"], 2, "several robots write a folder"),
         (lambda r, t: ["--robots", "auto", "--out", t / "e"], 2, "the config's [[robots]] differ"),
     ],
-    ids=["unknown --controls id", "--controls without an id", "another method", "auto with [[robots]]"],
+    ids=["unknown --controls id", "--controls without an id", "another method", "a TUM file", "auto, two types"],
 )
 def test_localize_refuses_in_one_line_and_writes_nothing(tmp_path, args, code, message):
     run = tmp_path / "run"

@@ -151,6 +151,10 @@ def localize_several(cfg, frames, controls, robots, method, seed, out, opts) -> 
 
     if method != "pf":
         raise click.UsageError(f"--method {method}: several robots are localized by the particle filter (pf) only")
+    if Path(out).suffix.lower() == ".tum" and not Path(out).is_dir():
+        raise click.UsageError(
+            f"--out {out}: several robots write a folder (<id>.tum, <id>.mass.csv), not one TUM file"
+        )
     auto = robots == "auto"
     if auto:
         if cfg.robots is not None and not _one_type(cfg.robots):
