@@ -666,11 +666,17 @@ class MultiRobotFilter:
         track = _Track(track_id, spec, motion, pf.particles[idx], np.zeros(len(idx)), mass, var, born=frame)
         track.unit = frozenset([track_id])
         self.prepare(track)
+        if hi > lo:  # the frame's word on the mass, given the cloud (its weights already have the frame)
+            track.prior_log_w, track.prior_mass = track.log_w, (mass, var)
+            up = _update(track, z_residual, self.noise_var, [])
+            track.mass, track.mass_var = up.mass, up.mass_var
+            track.moments(self.n_sensors)
         return track
 
     def _fit_masses(self, specs, masses, found, z) -> list[float]:
         """The masses of the robots whose payload is unknown, by least squares of z (S,) on their grid poses'
-        readings per kg (the others' readings at their known masses taken off), each clipped to its range."""
+        readings per kg (the others' readings at their known masses taken off), scaled so that they sum to what
+        the load cells weigh when statics are exact, each clipped to its range."""
         free = [i for i, sp in enumerate(specs) if sp.payload is not None and found[i] is not None]
         if not free:
             return masses
@@ -680,6 +686,9 @@ class MultiRobotFilter:
         rhs = (z - known)[cells]
         ok = np.isfinite(rhs) & np.isfinite(a).all(axis=1)
         sol = np.linalg.lstsq(a[ok], rhs[ok], rcond=None)[0]
+        total = _cell_total(self.floor, z - known)
+        if total is not None and sol.sum() > 0:  # the cells weigh the unknown ones together exactly (statics)
+            sol = sol * (total / GRAVITY) / sol.sum()
         out = list(masses)
         for i, m in zip(free, sol):
             lo, hi = specs[i].mass_range
@@ -720,9 +729,20 @@ class MultiRobotFilter:
                 tracks.append(tr)
         if len(tracks) > 1:
             for unit in _units(tracks, np.sqrt(self.noise_var)):
-                if len(unit) > 1:
-                    others = sum((t.contrib_mean for j, t in enumerate(tracks) if j not in unit), np.zeros(len(z)))
-                    self.joint_search([tracks[j] for j in unit], base - others)
+                if len(unit) == 1:
+                    continue
+                # Robots sharing sensors: each searched again (3 dimensions, reliable) on what the others'
+                # clouds leave, START_ROUNDS times, then all annealed together from there.
+                for _ in range(START_ROUNDS):
+                    for j in unit:
+                        old = tracks[j]
+                        rest = sum((t.contrib_mean for t in tracks if t is not old), np.zeros(len(z)))
+                        new = self.search(old.spec, old.motion, base - rest, old.id, frame, old.mass, _com(old))
+                        if new is not None:
+                            new.mass_var = old.mass_var
+                            tracks[j] = new
+                others = sum((t.contrib_mean for j, t in enumerate(tracks) if j not in unit), np.zeros(len(z)))
+                self.joint_search([tracks[j] for j in unit], base - others)
         return tracks
 
     def joint_search(self, unit: list[_Track], z: np.ndarray) -> None:
@@ -805,7 +825,7 @@ class _JointStart:
         for t in self.unit:
             w = t.weights()
             x = t.particles[rng.choice(len(w), size=n, p=w)].copy()
-            x[:, 2] = rng.uniform(0.0, 2 * np.pi, n)  # the heading found alone is not to be trusted
+            x[:, 2] = rng.uniform(0.0, 2 * np.pi, n)  # at rest a robot's heading is weakly seen: search it afresh
             com = _com(t)
             eps = rng.standard_normal((n, 2)) * self.spread
             cx, cy = t.spec.center_of_mass
