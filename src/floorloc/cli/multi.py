@@ -183,11 +183,9 @@ def localize_several(cfg, frames, controls, robots, method, seed, out, opts) -> 
     rng = np.random.default_rng(seed)
     t0 = time.perf_counter()
     if auto:
-        from floorloc.filters.multi import RobotSpec, localize_auto
+        from floorloc.filters.multi import localize_auto
 
-        r = fl.robots[0]
-        spec = RobotSpec(r.id, r.wheels, r.unit_loads, r.mass, r.payload)
-        found = localize_auto(fl, spec, rec.t, rec.readings, opts, rng)
+        found = localize_auto(fl, robot_specs(fl)[0], rec.t, rec.readings, opts, rng)  # the robots' one type
         results = {k if str(k).startswith(TRACK_PREFIX) else f"{TRACK_PREFIX}{k}": res for k, res in found.items()}
     else:
         from floorloc.filters.multi import localize_many
