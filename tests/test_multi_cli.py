@@ -403,3 +403,16 @@ def test_evaluate_and_demo_refuse_in_one_line(tmp_path, stand_in):
         res = invoke(*args)
         assert res.exit_code == 1 and len(res.stderr.splitlines()) == 1 and message in res.stderr, res.output
     assert not (tmp_path / "d").exists()
+
+
+def test_footprints_only_count_while_both_robots_are_on_the_floor():
+    from floorloc.sim.multi import check_footprints
+
+    robots = Floor(load_config(TWO)).robots
+    t = np.array([0.0, 0.05, 0.1])
+    same = {"r1": np.tile([1.0, 1.0, 0.0], (3, 1)), "r2": np.tile([1.05, 1.0, 0.0], (3, 1))}
+    present = {"r1": np.array([True, True, False]), "r2": np.array([False, False, True])}  # r2 put down as r1 leaves
+    check_footprints(robots, same, t, "paths", present=present)
+    present["r2"][1] = True
+    with pytest.raises(FloorlocError, match=r"robots 'r1' and 'r2': paths overlap at t = 0\.050 s"):
+        check_footprints(robots, same, t, "paths", present=present)
