@@ -55,8 +55,10 @@ log = logging.getLogger(__name__)
 SUPPORT_TOL = 0.01
 #: Gauss-Seidel sweeps of a group of robots whose supports overlap.
 SWEEPS = 2
-#: Robots that each read more than this many sigma on a common sensor are updated jointly (``_units``).
-COUPLE_SIGMAS = 10.0
+#: Robots that each read more than this many sigma on a common sensor are updated jointly (``_units``): on the
+#: raised floors a pedestal's push spills ~4 % onto the next ring of cells (~20 sigma for a 10 kg robot), which
+#: couples the errors negligibly and is left to the sweeps.
+COUPLE_SIGMAS = 30.0
 #: Random walk of a robot's mass between payload changes [kg / sqrt(s)].
 MASS_RANDOM_WALK = 0.002
 #: A mass innovation beyond this many sigma is a payload change: the mass variance opens to the range.
@@ -282,6 +284,7 @@ class _Track:
     contrib_var: np.ndarray | None = None  # (S,) their variance [N^2]
     chi2: float = 0.0
     chi2_dof: int = 1
+    jumped: bool = False  # this frame saw a payload change
     settled: int = 0  # frames in a row its cloud has been compact (``_settled``)
     unit: frozenset = frozenset()  # the tracks this cloud's rows are aligned with (a joint unit), itself included
     history: list = field(default_factory=list)
@@ -361,6 +364,8 @@ def _update(track: _Track, z: np.ndarray, noise_var: np.ndarray, others: list[_T
         if a_bar > 0:
             innovation = b_bar / a_bar
             if innovation**2 > JUMP_SIGMAS**2 * (mass_var + 1.0 / a_bar):
+                log.info("%s: a payload change of about %.3g kg", track.id, innovation)
+                track.jumped = True
                 mass_var = max(mass_var, ((hi - lo) / 2.0) ** 2 + innovation**2)
                 ll, m_post, v_post, a, b, q = _weigh(track, y, var, mass, mass_var)
     lw = track.prior_log_w + ll
@@ -458,6 +463,8 @@ def _joint_update(unit: list[_Track], z: np.ndarray, noise_var: np.ndarray, othe
         lo, hi = t.spec.mass_range
         a_bar, b_bar = float(w0 @ A[:, i, i]), float(w0 @ b[:, i])
         if hi > lo and a_bar > 0 and (b_bar / a_bar) ** 2 > JUMP_SIGMAS**2 * (pv[i] + 1.0 / a_bar):
+            log.info("%s: a payload change of about %.3g kg", t.id, b_bar / a_bar)
+            t.jumped = True
             pv[i] = max(pv[i], ((hi - lo) / 2.0) ** 2 + (b_bar / a_bar) ** 2)
     sq = np.sqrt(pv)
     M = np.eye(K) + sq[None, :, None] * A * sq[None, None, :]
@@ -508,6 +515,7 @@ class MultiRobotFilter:
         self.n_sensors = len(self.noise_var)
         self.tracks: list[_Track] = []
         self.log_evidence = 0.0  # sum of the frames' predictive log densities (identity hypotheses)
+        self.last_evidence = 0.0  # this frame's
 
     def cut(self, spec: RobotSpec) -> float:
         """Column entries [N per N] below which a robot's readings stay under SUPPORT_TOL sigma."""
@@ -547,8 +555,9 @@ class MultiRobotFilter:
             t.prior_log_w = t.log_w
             t.prior_mass = (t.mass, t.mass_var + (MASS_RANDOM_WALK**2 * dt if t.spec.payload is not None else 0.0))
             t.mass, t.mass_var = t.prior_mass
+            t.jumped = False
             self.prepare(t)
-        self.log_evidence += self._predictive(z)
+        self.last_evidence = self._predictive(z)
         for group in _groups(self.tracks, self.n_sensors):
             members = [self.tracks[i] for i in group]
             units = [[members[i] for i in u] for u in _units(members, np.sqrt(self.noise_var))]
@@ -1001,7 +1010,8 @@ def localize_many(floor, robots, t, frames, controls: dict, options, rng: np.ran
 
     The robots are found at the first frame one after another on the residual readings; which cloud is which
     robot is settled by competing assignments (those of robots of one type, for at most
-    ``MAX_HYPOTHESIS_ROBOTS`` robots), the one the readings and the controls explain best kept.
+    ``MAX_HYPOTHESIS_ROBOTS`` robots), the one the readings and the controls explain best kept (compared on
+    the frames every hypothesis explains: none lost, no payload change).
     """
     from floorloc.localization import motion_model
 
@@ -1049,6 +1059,12 @@ def localize_many(floor, robots, t, frames, controls: dict, options, rng: np.ran
         u = {i: (None if controls.get(i) is None else controls[i][k]) for i in ids}
         for h in hypotheses:
             h.step(u, frames[k], float(dts[k]))
+        # The hypotheses are compared on the frames they all explain: a payload change or a lost track makes
+        # one frame's density meaningless (millions of nats either way) for every hypothesis.
+        if not any(_lost(tr) or tr.jumped for h in hypotheses for tr in h.tracks):
+            for h in hypotheses:
+                h.log_evidence += h.last_evidence
+        for h in hypotheses:
             _recover_lost(h, frames[k], motions, k)
             h.record(float(t[k]))
         if len(hypotheses) > 1:
