@@ -121,7 +121,7 @@ def two_robots(seed: int, particles: int) -> dict:
         h = wrap_angle(res[s.id].poses[:, 2] - truth[s.id][:, 2])
         k = convergence_index(t, converged_mask(e, h), CONVERGED_HOLD)
         b = position_bound(bound.pose[s.id])
-        r = {"converged": k is not None and t[k] <= CONVERGE_WITHIN}
+        r = {"converged": bool(k is not None and t[k] <= CONVERGE_WITHIN)}
         if r["converged"]:
             after = t >= t[k]
             r.update(
