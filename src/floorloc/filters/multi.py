@@ -4,27 +4,37 @@ The readings of several robots **sum**: z = sum_i m_i u(x_i) + noise, u(x) the r
 at pose x (``unit_loads`` = wheel loads per kg; the payload sits at the centre of mass, so the wheel loads
 are linear in the mass).
 
-The scheme (a factored, Rao-Blackwellized particle filter):
+The scheme (a factored, Rao-Blackwellized particle filter, exact where robots share sensors):
 
 * **one particle cloud per robot** (D = 3 with known controls, 5 without), so the cost grows linearly with
-  the number of robots, not exponentially as a joint cloud's would;
+  the number of robots while they are apart, not exponentially as one joint cloud's would;
 * each cloud's **support**: the sensors its robot reads above ``SUPPORT_TOL`` sigma anywhere in the cloud.
   A robot's update uses only its support (the other sensors' terms are the same for all its particles);
   robots whose supports overlap form a **group**;
-* within a group the update is a **block Gauss-Seidel sweep** conditioned on the others: robot i weighs
-  its particles against z minus the others' expected contributions, the others' spread (their clouds'
-  per-sensor variance of m u, mass uncertainty included) added to the sensor noise, robot after robot,
-  ``SWEEPS`` times, each sweep from the same prior weights.  Robots apart (disjoint supports) are updated
-  exactly as single-robot filters; robots sharing panels are coupled through the shared sensors;
-* the **mass** of each robot is a scalar Gaussian (mean, variance) per track, marginalized analytically per
+* robots that each read more than ``COUPLE_SIGMAS`` sigma on a common sensor (footprints on panels that
+  share pedestals) form a **joint unit**: their clouds' rows are aligned (row p of every member is one joint
+  particle; independent clouds are paired at random when a unit forms, which is a draw of their product),
+  weighed together against the sum of their readings, their masses marginalized together (a K x K
+  Gaussian per joint particle), resampled with common indices.  That is the joint particle filter of those
+  robots, exact however strongly their errors couple; when they part, each keeps its rows (its marginal);
+* the units of a group are updated by a **block Gauss-Seidel sweep**: each weighs its particles against z
+  minus the other units' expected contributions, their spread (the clouds' per-sensor variance of m u, mass
+  uncertainty included) added to the sensor noise, unit after unit, ``SWEEPS`` times from the same prior
+  weights.  The weak overlaps (a pedestal's few-percent spill onto its neighbours) couple errors
+  negligibly; robots apart (disjoint supports) are updated exactly as single-robot filters;
+* the **mass** of each robot is a Gaussian (mean, variance) per track, marginalized analytically per
   particle (readings are linear in it given the pose): particle p's weight is the Gaussian marginal
-  likelihood with m integrated out, its mass posterior follows in closed form, and the track's mass is
-  the weighted mixture moment-matched (one Gaussian).  A known mass (``payload=None``) has variance 0.  A
+  likelihood with m integrated out, its mass posterior follows in closed form, and the track's mass is the
+  weighted mixture moment-matched (one Gaussian).  A known mass (``payload=None``) has variance 0.  A
   payload change is a jump: a mass innovation beyond ``JUMP_SIGMAS`` opens the variance to the payload's
   range for that frame; between jumps the mass follows a slow random walk (``MASS_RANDOM_WALK``);
-* the tiled floor's readings come from each particle's pedestal pushes f (N, nu) on the few pedestals
-  the cloud loads and the columns B (s, nu) mapping them to the support's sensors, so every quadratic form
-  costs nu^2 per particle, not the floor's sensor count.
+* the tiled floor's readings come from each particle's pedestal pushes f (N, nu) on the few pedestals the
+  cloud loads and the columns B (s, nu) mapping them to the support's sensors, so a single robot's
+  quadratic forms cost nu^2 per particle, not the floor's sensor count;
+* a new track (the start, a birth, a lost track) comes from an annealed global search of START_PARTICLES on
+  the residual readings (the others' expected readings taken off), around the best pose of the robot laid on
+  a grid; robots found together are refined by coordinate descent and those sharing sensors annealed
+  jointly.  It keeps START_PARTICLES until its cloud is compact, then thins to the tracking count.
 
 ``localize_many`` runs known robots (controls or none; identities fixed by the controls, resolved at the
 start by competing assignments of the clouds found to the robots); ``localize_auto`` runs robots of one
