@@ -289,6 +289,7 @@ def scale(particles: int, counts=range(1, 11), steps: int = 40) -> list[dict]:
         for s in specs:
             tr = mf.search(s, motion, z[0], s.id, 0, center=truth[s.id][0, :2])
             tr.particles = truth[s.id][0] + rng.standard_normal((particles, 3)) * [0.001, 0.001, 0.01]
+            tr.log_w = np.zeros(particles)
             mf.prepare(tr)
             mf.add_track(tr)
         for k in range(1, 6):  # warm up (numba, caches)
@@ -330,8 +331,10 @@ def main() -> None:
         for s in range(args.first_seed, args.first_seed + args.auto_seeds):
             runs.append(births(s, args.particles))
             r = runs[-1]
+            found = max((d for d in r["delays"]["down"] if d is not None), default=0.0)
             print(f"auto seed {s}: OSPA {r['ospa_mean_quiet_mm']:.2f} mm, {r['switches']} switches, "
-                  f"{r['tracks']} tracks for {r['events']} events, {r['seconds']:.1f} s", flush=True)  # fmt: skip
+                  f"{r['tracks']} tracks for {r['events']} events (found within {found:.2f} s), "
+                  f"{r['seconds']:.1f} s", flush=True)  # fmt: skip
         report["auto"] = summarize_auto(runs)
         report["auto_runs"] = runs
         print(json.dumps(report["auto"], indent=1), flush=True)
