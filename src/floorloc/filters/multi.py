@@ -302,7 +302,7 @@ class _Track:
     def copy(self) -> _Track:
         return _Track(
             self.id, self.spec, self.motion, self.particles.copy(), self.log_w.copy(), self.mass, self.mass_var,
-            self.born,
+            self.born, settled=self.settled, unit=self.unit,
         )  # fmt: skip
 
     def weights(self, log_w=None) -> np.ndarray:
