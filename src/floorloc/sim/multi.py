@@ -28,6 +28,7 @@ from floorloc.floor import Floor
 from floorloc.hx711 import HX711Model, hx711_frames
 from floorloc.robot import NamedRobot, wheel_positions
 from floorloc.sim.controller import follow_reference
+from floorloc.sim.run import check_simulation
 from floorloc.sim.sensors import _pose_interpolator, white_readings
 from floorloc.sim.trajectories import DEFAULT_MARGIN, DEFAULT_RATE, DEFAULT_SPEED, reference_trajectory, wrapped_poses
 
@@ -96,13 +97,7 @@ def simulate_many(
     order or out of range, start poses or paths whose footprints overlap, a wheel off the floor.
     """
     cfg = floor.cfg
-    if cfg.motion is None:
-        raise FloorlocError("config has no [motion] section: the simulator needs velocity_noise and yaw_rate_noise")
-    if hx711 is not None and not realistic:
-        raise FloorlocError("an HX711 model is only used with realistic=True")
-    if realistic and any(s.kind != "load_cell" for s in cfg.sensors):
-        stress = next(s.id for s in cfg.sensors if s.kind != "load_cell")
-        raise FloorlocError(f"realistic readings model load cells on HX711s; sensor {stress!r} is a stress sensor")
+    check_simulation(cfg, realistic, hx711)
     if speed > cfg.motion.max_speed:
         raise FloorlocError(f"speed {speed:g} m/s is above the robot's [motion] max_speed {cfg.motion.max_speed:g} m/s")
     robots = floor.robots

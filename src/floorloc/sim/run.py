@@ -49,6 +49,18 @@ class Run:
     sample_times: np.ndarray | None = None
 
 
+def check_simulation(cfg, realistic: bool, hx711) -> None:
+    """FloorlocError (one line) where a config cannot be simulated as asked: no [motion], an HX711 model
+    without realistic readings, realistic readings of a stress sensor."""
+    if cfg.motion is None:
+        raise FloorlocError("config has no [motion] section: the simulator needs velocity_noise and yaw_rate_noise")
+    if hx711 is not None and not realistic:
+        raise FloorlocError("an HX711 model is only used with realistic=True")
+    if realistic and any(s.kind != "load_cell" for s in cfg.sensors):
+        stress = next(s.id for s in cfg.sensors if s.kind != "load_cell")
+        raise FloorlocError(f"realistic readings model load cells on HX711s; sensor {stress!r} is a stress sensor")
+
+
 def simulate(
     floor: Floor,
     trajectory: str,
@@ -77,13 +89,7 @@ def simulate(
     The truth follows eqs 18-20 with the config's [motion] noise, its commands from ``follow_reference``.
     """
     cfg = floor.cfg
-    if cfg.motion is None:
-        raise FloorlocError("config has no [motion] section: the simulator needs velocity_noise and yaw_rate_noise")
-    if hx711 is not None and not realistic:
-        raise FloorlocError("an HX711 model is only used with realistic=True")
-    if realistic and any(s.kind != "load_cell" for s in cfg.sensors):
-        stress = next(s.id for s in cfg.sensors if s.kind != "load_cell")
-        raise FloorlocError(f"realistic readings model load cells on HX711s; sensor {stress!r} is a stress sensor")
+    check_simulation(cfg, realistic, hx711)
     ref = reference_trajectory(trajectory, cfg, duration, rate, waypoints=waypoints, speed=speed, margin=margin)
     if speed > cfg.motion.max_speed:
         raise FloorlocError(f"speed {speed:g} m/s is above the robot's [motion] max_speed {cfg.motion.max_speed:g} m/s")
