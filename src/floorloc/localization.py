@@ -77,6 +77,7 @@ class Options:
     max_yaw_rate: float | None = None  # rad/s
     outlier_prob: float = 1e-3  # pf only: weight of the broad outlier component per sensor
     latency: float | None = None  # s the readings lag their timestamps (None: the config's [filter])
+    drift: bool | None = None  # pf, pf-paper: each channel's zero drift as a state (filters.bias; None: [filter])
 
 
 @dataclass(frozen=True)
@@ -130,12 +131,13 @@ def make_estimator(method: str, floor: Floor, options: Options, with_controls: b
     speed_bounds = [motion_setting(floor, options, name) for name in ("max_speed", "max_yaw_rate")]
     if method in ("pf", "pf-paper"):  # before the floor's field is built: a refusal costs nothing
         _check_particle_memory(n, motion.state_dim, method == "pf", "--particles" if options.particles else None)
+    drift = fc.drift if options.drift is None else options.drift
     if method == "pf-paper":
-        meas = FloorMeasurement(floor, top_k=options.top_k)
+        meas = _with_drift(FloorMeasurement(floor, top_k=options.top_k), drift)
         init = UniformInitializer(robot_bounds(floor), motion.state_dim, *speed_bounds)
         return ParticleFilter(motion, meas, init, n, rng, resampling=resampling, resample_threshold=1.0)
     if method == "pf":
-        meas = FloorMeasurement(floor, top_k=options.top_k, outlier_prob=options.outlier_prob)
+        meas = _with_drift(FloorMeasurement(floor, top_k=options.top_k, outlier_prob=options.outlier_prob), drift)
         init = default_initializer(floor, motion.state_dim, max_speed=speed_bounds[0], max_yaw_rate=speed_bounds[1])
         recovery = fc.recovery if options.recovery is None else options.recovery
         threshold = options.resample_threshold or fc.resample_threshold
@@ -161,6 +163,15 @@ def make_estimator(method: str, floor: Floor, options: Options, with_controls: b
     if len(floor.load_cells) < 3:
         raise FloorlocError("cop needs at least three load cells")
     return CenterOfPressure(floor, start.pose)
+
+
+def _with_drift(meas: FloorMeasurement, drift: bool):
+    """The measurement with each channel's zero drift as a marginalized state (``filters.bias``) if drift."""
+    if not drift:
+        return meas
+    from floorloc.filters.bias import BiasMeasurement
+
+    return BiasMeasurement(meas)
 
 
 def _check_particle_memory(n: int, state_dim: int, anneal: bool, option: str | None) -> None:
@@ -397,11 +408,14 @@ def localize(
     latency = options.latency if options.latency is not None else floor.cfg.filter.latency
     motion = getattr(est, "motion", None)
     before = None
-    if sample_times is not None and isinstance(getattr(est, "measurement", None), FloorMeasurement):
+    holder = est  # where the floor's model sits: the estimator, or a bias state around it (filters.bias)
+    if getattr(getattr(est, "measurement", None), "begin_frame", None) is not None:
+        holder = est.measurement
+    if sample_times is not None and isinstance(getattr(holder, "measurement", None), FloorMeasurement):
         from floorloc.filters.asynchronous import AsynchronousMeasurement, frame_offsets
 
         offsets = frame_offsets(t, sample_times)
-        est.measurement = asynchronous = AsynchronousMeasurement(est.measurement, est.motion)
+        holder.measurement = asynchronous = AsynchronousMeasurement(holder.measurement, est.motion)
         latency = 0.0  # the estimate is at the frame's time: each channel was read at its own
 
         dts = frame_intervals(t)

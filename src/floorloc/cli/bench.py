@@ -186,13 +186,16 @@ def record(config, port, config_option, calibration_path, out, max_frames):
 @options.particles()
 @options.seed()
 @options.latency("How long the readings lag [s]; overrides [filter].")
+@options.drift()
 @click.option("--out", type=FILE, help="Also append the poses to this TUM file.")
 @options.max_frames("poses")
 @view_options()
 @mcap_option()
 @foxglove_options
 @link_options
-def live(config, port, config_option, calibration_path, method, particles, seed, latency, out, max_frames, **view):
+def live(
+    config, port, config_option, calibration_path, method, particles, seed, latency, drift, out, max_frames, **view
+):
     """Localize the robot on the floor in CONFIG live: one JSON pose per frame on stdout, a status line on stderr.
 
     The first second is localized but not printed: it is checked first (readings that cannot carry the robot,
@@ -224,7 +227,7 @@ def live(config, port, config_option, calibration_path, method, particles, seed,
             highlight=False,
         )
 
-    opts = filter_options(particles=particles, latency=latency)
+    opts = filter_options(particles=particles, latency=latency, drift=drift)
     with live_outputs(fl, view) as hooks:  # --view, --mcap, --foxglove, --controls, --publish: before the field
         _ = fl.field  # build or load the influence field before the first frame arrives
         with _reader(port) as reader:

@@ -66,6 +66,16 @@ def particles():
     )
 
 
+def drift():
+    """--drift/--no-drift: each channel's zero drift as a state (``floorloc.filters.bias``), overriding [filter]."""
+    return click.option(
+        "--drift/--no-drift",
+        default=None,
+        help="pf, pf-paper: estimate each load cell's zero drift online (runs of an hour or more without a "
+        "re-tare; it costs a little accuracy on short runs); default: the config's [filter] drift (off).",
+    )
+
+
 def latency(help: str):
     """--latency [s] of the readings behind their timestamps, overriding the config's [filter]."""
     return click.option("--latency", type=FiniteRange(min=0, max=1.0), help=help)
@@ -159,6 +169,7 @@ def filter_options(
     velocity_noise=None,
     yaw_rate_noise=None,
     latency=None,
+    drift=None,
 ):
     """The filter options given on the command line (None: the config's)."""
     from floorloc.localization import Options
@@ -173,6 +184,7 @@ def filter_options(
         velocity_noise=velocity_noise,
         yaw_rate_noise=yaw_rate_noise,
         latency=latency,
+        drift=drift,
     )
 
 

@@ -204,6 +204,7 @@ def _mm(value) -> str:
     "How long the readings lag their timestamps [s] (an HX711 at f SPS: about 1/f); overrides [filter] latency. "
     "Unused for a recording with sample-time columns (t_<id>): each channel is read at its own time."
 )
+@options.drift()
 @click.option("--out", required=True, type=FILE, help="Estimated trajectory (TUM).")
 @mcap_option()
 def localize(config, frames, controls, method, seed, out, mcap, **filter_given):

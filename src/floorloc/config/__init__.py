@@ -182,6 +182,7 @@ class Filter(_Frozen):
     resample_threshold: float = Field(default=0.5, gt=0, le=1, description="resample when ESS < this * N")
     recovery: bool = True
     latency: float = Field(default=0.0, ge=0, description="how long the readings lag their timestamps [s]")
+    drift: bool = Field(default=False, description="each channel's zero drift as a state (hour-long runs)")
 
 
 class Pedestals(_Frozen):

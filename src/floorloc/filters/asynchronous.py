@@ -223,9 +223,12 @@ def prepare(estimator, offsets: np.ndarray, control, dt: float) -> bool:
     Its ``FloorMeasurement`` is wrapped (once) in an ``AsynchronousMeasurement`` and told the frame, its
     particles (if any) as their previous states; False (nothing done) for an estimator without one (cop,
     dead reckoning).  For a filter stepped a frame at a time (``floorloc live``)."""
+    holder = estimator
     meas = getattr(estimator, "measurement", None)
+    if getattr(meas, "begin_frame", None) is not None:  # a wrapper around the floor's model (filters.bias)
+        holder, meas = meas, meas.measurement
     if isinstance(meas, FloorMeasurement):
-        meas = estimator.measurement = AsynchronousMeasurement(meas, estimator.motion)
+        meas = holder.measurement = AsynchronousMeasurement(meas, estimator.motion)
     if not isinstance(meas, AsynchronousMeasurement):
         return False
     meas.set_frame(offsets, control, getattr(estimator, "particles", None), dt)

@@ -98,6 +98,9 @@ class ParticleFilter:
     def step(self, control, z: np.ndarray, dt: float) -> Estimate:
         """Advance one frame: control (v, omega) or None, readings z (S,), dt [s]."""
         z = np.asarray(z, dtype=float)
+        begin = getattr(self.measurement, "begin_frame", None)  # a model with a state of its own (filters.bias)
+        if begin is not None:
+            begin(dt, self.log_weights)
         if self.particles is None:
             x, ll = self._global(z)
             return self._finish(x, ll, z, relocalized=False)

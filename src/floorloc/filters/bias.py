@@ -1,0 +1,174 @@
+"""Zero drift: each channel's bias as a state, estimated online and marginalized analytically (Rao-Blackwellized).
+
+A load cell's zero wanders (``floorloc.hx711.HX711Model``: a random walk of intensity ``drift_rate`` [N/sqrt(s)]),
+so after an hour without a re-tare the readings are z = h(x) + b + v with a bias b (S,) of a few tenths of a
+newton, ten times the white noise.  The readings are linear in b, and b does not depend on the pose, so b
+need not be sampled: given a Gaussian b ~ N(b_hat, P) that every particle shares,
+
+* each particle's likelihood is exact: p(z | x_i) = N(z; h(x_i) + b_hat, R + P), P added to the noise;
+* each particle's Kalman update of b has the same gain K = P (P + R)^-1 (H_b = I whatever the pose), so the
+  posterior of b is the mixture over the weighted particles of N(b_hat + K (z - h(x_i) - b_hat), (I - K) P);
+* it is collapsed to one Gaussian by its first two moments: mean b_hat + K (z - h_bar - b_hat) with h_bar the
+  particle-weighted predicted readings, covariance (I - K) P + K Cov_w(h) K^T (the cloud's spread);
+* between frames P grows by drift_rate^2 dt (the random walk).
+
+R, P and K are diagonal (one bias per channel, independent random walks; only the collapse's spread term is not,
+and its off-diagonal part, ~1e-3 of P, is dropped), so the particle likelihood is the floor model's own per-sensor
+likelihood with z - b_hat and variance sigma^2 + P_c.  The one approximation is the collapse: the correlation a
+frame leaves between pose and bias is forgotten at the next; with the pose's spread (~0.5 mm) far below what a
+bias moves it, that is close to exact (the KF of b given the pose distribution).  Channels whose innovation is
+beyond ``GATE`` sigmas (a spike, a relocalization) or NaN are not updated.
+
+``BiasMeasurement`` wraps a measurement model (``FloorMeasurement``, or an ``AsynchronousMeasurement``: each
+channel at its own time) and keeps (b_hat, P).  The particle filter calls ``begin_frame(dt, log_weights)`` at
+the start of each step; the first likelihood of the step (the propagated particles) is also the bias update's.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from floorloc.filters.models import FloorMeasurement
+from floorloc.hx711 import HX711Model
+
+#: Innovation beyond this many standard deviations (of sigma^2 + P + the cloud's spread): the channel is not
+#: updated this frame (a misread, or a cloud that has lost the robot).
+GATE = 5.0
+
+
+def default_drift_rate() -> float:
+    """[N/sqrt(s)] the HX711 model's zero-drift random walk (3e-4 of a 20 kg cell's full scale after 5 min)."""
+    return HX711Model().drift_rate
+
+
+class BiasMeasurement:
+    """A measurement model with a per-channel bias b (S,) [N] marginalized out (module docstring).
+
+    measurement: the model of the unbiased readings (``FloorMeasurement`` or ``AsynchronousMeasurement``);
+    drift_rate [N/sqrt(s)]: the random walk's intensity; initial_std [N]: b's std at the start (0: a fresh tare).
+    ``bias`` (S,) [N] and ``bias_var`` (S,) [N^2]: the estimate, after the last frame's update.
+    """
+
+    def __init__(self, measurement, drift_rate: float | None = None, initial_std: float = 0.0):
+        self.measurement = measurement
+        self.drift_rate = default_drift_rate() if drift_rate is None else float(drift_rate)
+        if not (self.drift_rate >= 0 and np.isfinite(self.drift_rate)):
+            raise ValueError(f"drift_rate must be finite and >= 0 (got {drift_rate})")
+        self._floor = measurement if isinstance(measurement, FloorMeasurement) else measurement.base
+        self._var0 = self._floor.noise_std**2  # sigma^2 (S,)
+        s = len(self._var0)
+        self._b = np.zeros(s)
+        self._p = np.full(s, float(initial_std) ** 2)
+        self._prior_lw: np.ndarray | None = None
+        self._pending: tuple | None = None
+        self._z_lw = None
+        self._set_noise()
+
+    # the bias state ------------------------------------------------------------------------------
+
+    @property
+    def bias(self) -> np.ndarray:
+        self._apply()
+        return self._b.copy()
+
+    @property
+    def bias_var(self) -> np.ndarray:
+        self._apply()
+        return self._p.copy()
+
+    def begin_frame(self, dt: float, log_weights: np.ndarray | None) -> None:
+        """A new frame: the last frame's update applied, the random walk over dt [s]; log_weights (N,): the
+        particles' weights before this frame (None: no cloud yet, no update from this frame)."""
+        self._apply()
+        self._p = self._p + self.drift_rate**2 * max(float(dt), 0.0)
+        self._prior_lw = None if log_weights is None else np.asarray(log_weights, dtype=float)
+        self._set_noise()
+
+    def _set_noise(self) -> None:
+        var = self._var0 + self._p
+        self.noise_std = np.sqrt(var)
+        self.inv_var = 1.0 / var
+        self._floor.inv_var = self.inv_var  # the wrapped model's per-sensor weights: sigma^2 + P
+        if hasattr(self.measurement, "inv_var"):
+            self.measurement.inv_var = self.inv_var
+
+    def _apply(self) -> None:
+        """The pending update (the last frame's weighted predicted readings) into (b_hat, P)."""
+        if self._pending is None:
+            return
+        z, h_bar, h_var = self._pending
+        self._pending = None
+        innov = z - h_bar - self._b
+        ok = np.isfinite(innov) & np.isfinite(h_var)
+        ok &= np.abs(np.nan_to_num(innov)) <= GATE * np.sqrt(self._var0 + self._p + np.nan_to_num(h_var))
+        gain = self._p / (self._p + self._var0)
+        self._b = np.where(ok, self._b + gain * np.nan_to_num(innov), self._b)
+        self._p = np.where(ok, (1 - gain) * self._p + gain**2 * np.nan_to_num(h_var), self._p)
+
+    def _update_from(self, h: np.ndarray, ll: np.ndarray, z: np.ndarray) -> None:
+        lw = self._prior_lw + ll
+        self._prior_lw = None
+        m = np.max(lw)
+        if not np.isfinite(m):
+            return
+        w = np.exp(lw - m)
+        w /= w.sum()
+        live = w > 0
+        hw = h[live]
+        wl = w[live, None]
+        h_bar = (wl * hw).sum(axis=0)
+        h_var = (wl * (hw - h_bar) ** 2).sum(axis=0)
+        self._pending = (np.asarray(z, dtype=float), h_bar, h_var)
+
+    # the MeasurementModel protocol ---------------------------------------------------------------
+
+    @property
+    def n_sensors(self) -> int:
+        return len(self._var0)
+
+    def set_frame(self, *args, **kwargs):
+        """Forwarded to an ``AsynchronousMeasurement`` inside."""
+        return self.measurement.set_frame(*args, **kwargs)
+
+    def weights_for(self, z: np.ndarray) -> np.ndarray:
+        return self.measurement.weights_for(z)
+
+    def n_used(self, z: np.ndarray) -> int:
+        return self.measurement.n_used(z)
+
+    def noise_cov(self) -> np.ndarray:
+        """R + P (S, S) [N^2]: the noise of a reading with the bias marginalized."""
+        return np.diag(self._var0 + self._p)
+
+    def predict(self, x: np.ndarray) -> np.ndarray:
+        """(N, D) -> (N, S): the readings with the estimated bias."""
+        return self.measurement.predict(x) + self._b
+
+    def jacobian(self, x: np.ndarray) -> np.ndarray:
+        return self.measurement.jacobian(x)
+
+    def chi2(self, x: np.ndarray, z: np.ndarray) -> np.ndarray:
+        return self.measurement.chi2(x, np.asarray(z, dtype=float) - self._b)
+
+    def log_likelihood(self, x: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """log N(z; h(x) + b_hat, R + P) per state (the wrapped model's robust mixture), (N, D) -> (N,).
+
+        The first call of a frame with a cloud (``begin_frame``'s log_weights) is the propagated particles':
+        their predicted readings, weighted, are the bias update's."""
+        z = np.asarray(z, dtype=float)
+        if self._prior_lw is None or len(self._prior_lw) != len(x):
+            return self.measurement.log_likelihood(x, z - self._b)
+        h = self.measurement.predict(x)  # (N, S), NaN rows off the plate
+        f = self._floor
+        weights = f.weights_for(z)
+        q = (np.nan_to_num(z - self._b) - h) ** 2 * weights
+        if f.outlier_prob > 0:
+            inlier = np.log1p(-f.outlier_prob) - 0.5 * q
+            outlier = np.log(f.outlier_prob / f.outlier_scale) - 0.5 * q / f.outlier_scale**2
+            terms = np.where(weights > 0, np.maximum(inlier, outlier), 0.0)
+        else:
+            terms = np.where(weights > 0, -0.5 * q, 0.0)
+        ll = terms.sum(axis=1)
+        ll[~np.isfinite(h).all(axis=1)] = -np.inf  # a wheel off the plate
+        self._update_from(h, ll, z)
+        return ll
