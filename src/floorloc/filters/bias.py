@@ -58,7 +58,8 @@ class BiasMeasurement:
         self._var0 = self._floor.noise_std**2  # sigma^2 (S,)
         s = len(self._var0)
         self._b = np.zeros(s)
-        self._p = np.full(s, float(initial_std) ** 2)
+        self._pc = np.eye(s) * float(initial_std) ** 2  # (S, S) P, full: the update correlates the channels
+        self._p = np.diag(self._pc).copy()
         self._prior_lw: np.ndarray | None = None
         self._pending: tuple | None = None
         self._z_lw = None
@@ -80,7 +81,8 @@ class BiasMeasurement:
         """A new frame: the last frame's update applied, the random walk over dt [s]; log_weights (N,): the
         particles' weights before this frame (None: no cloud yet, no update from this frame)."""
         self._apply()
-        self._p = self._p + self.drift_rate**2 * max(float(dt), 0.0)
+        self._pc = self._pc + np.eye(len(self._p)) * self.drift_rate**2 * max(float(dt), 0.0)
+        self._p = np.diag(self._pc).copy()
         self._prior_lw = None if log_weights is None else np.asarray(log_weights, dtype=float)
         self._set_noise()
 
@@ -93,32 +95,39 @@ class BiasMeasurement:
             self.measurement.inv_var = self.inv_var
 
     def _apply(self) -> None:
-        """The pending update (the last frame's weighted predicted readings) into (b_hat, P)."""
+        """The pending update (the last frame's predicted readings over the prior cloud) into (b_hat, P)."""
         if self._pending is None:
             return
-        z, h_bar, h_var = self._pending
+        z, h_bar, h_cov = self._pending
         self._pending = None
         innov = z - h_bar - self._b
-        ok = np.isfinite(innov) & np.isfinite(h_var)
-        ok &= np.abs(np.nan_to_num(innov)) <= GATE * np.sqrt(self._var0 + self._p + np.nan_to_num(h_var))
-        gain = self._p / (self._p + self._var0)
-        self._b = np.where(ok, self._b + gain * np.nan_to_num(innov), self._b)
-        self._p = np.where(ok, (1 - gain) * self._p + gain**2 * np.nan_to_num(h_var), self._p)
-
-    def _update_from(self, h: np.ndarray, ll: np.ndarray, z: np.ndarray) -> None:
-        lw = self._prior_lw + ll
-        self._prior_lw = None
-        m = np.max(lw)
-        if not np.isfinite(m):
+        ok = np.isfinite(innov)
+        spread = np.diag(h_cov)
+        ok &= np.abs(np.nan_to_num(innov)) <= GATE * np.sqrt(self._var0 + np.diag(self._pc) + spread)
+        if not ok.any():
             return
-        w = np.exp(lw - m)
+        i = np.flatnonzero(ok)
+        p_i = self._pc[:, i]  # (S, s) Cov(b, b_i)
+        s_mat = self._pc[np.ix_(i, i)] + h_cov[np.ix_(i, i)] + np.diag(self._var0[i])
+        gain = np.linalg.solve(s_mat, p_i.T).T  # (S, s) = P[:, i] S^-1
+        self._b = self._b + gain @ innov[i]
+        pc = self._pc - gain @ p_i.T
+        self._pc = 0.5 * (pc + pc.T)
+        self._p = np.diag(self._pc).copy()
+
+    def _update_from(self, h: np.ndarray, z: np.ndarray) -> None:
+        """The update's statistics from the propagated cloud h (N, S) under its prior weights."""
+        lw = self._prior_lw
+        self._prior_lw = None
+        live = np.isfinite(lw) & np.isfinite(h).all(axis=1)
+        if not live.any():
+            return
+        w = np.exp(lw[live] - lw[live].max())
         w /= w.sum()
-        live = w > 0
         hw = h[live]
-        wl = w[live, None]
-        h_bar = (wl * hw).sum(axis=0)
-        h_var = (wl * (hw - h_bar) ** 2).sum(axis=0)
-        self._pending = (np.asarray(z, dtype=float), h_bar, h_var)
+        h_bar = w @ hw
+        d = hw - h_bar
+        self._pending = (np.asarray(z, dtype=float), h_bar, (w[:, None] * d).T @ d)
 
     # the MeasurementModel protocol ---------------------------------------------------------------
 
@@ -170,5 +179,5 @@ class BiasMeasurement:
             terms = np.where(weights > 0, -0.5 * q, 0.0)
         ll = terms.sum(axis=1)
         ll[~np.isfinite(h).all(axis=1)] = -np.inf  # a wheel off the plate
-        self._update_from(h, ll, z)
+        self._update_from(h, z)
         return ll
