@@ -2,26 +2,32 @@
 
 A load cell's zero wanders (``floorloc.hx711.HX711Model``: a random walk of intensity ``drift_rate`` [N/sqrt(s)]),
 so after an hour without a re-tare the readings are z = h(x) + b + v with a bias b (S,) of a few tenths of a
-newton, ten times the white noise.  The readings are linear in b, and b does not depend on the pose, so b
-need not be sampled: given a Gaussian b ~ N(b_hat, P) that every particle shares,
+newton, ten times the white noise.  The readings are linear in b and b does not depend on the pose, so b is not
+sampled: one Gaussian b ~ N(b_hat, P) (P (S, S) full) is shared by every particle, a Kalman filter beside the
+particle filter:
 
-* each particle's likelihood is exact: p(z | x_i) = N(z; h(x_i) + b_hat, R + P), P added to the noise;
-* each particle's Kalman update of b has the same gain K = P (P + R)^-1 (H_b = I whatever the pose), so the
-  posterior of b is the mixture over the weighted particles of N(b_hat + K (z - h(x_i) - b_hat), (I - K) P);
-* it is collapsed to one Gaussian by its first two moments: mean b_hat + K (z - h_bar - b_hat) with h_bar the
-  particle-weighted predicted readings, covariance (I - K) P + K Cov_w(h) K^T (the cloud's spread);
-* between frames P grows by drift_rate^2 dt (the random walk).
+* prediction: P += drift_rate^2 dt I (independent random walks);
+* the particles' likelihood, b marginalized: p(z | x_i) = N(z; h(x_i) + b_hat, R + P), exact for a Gaussian b;
+  the per-sensor (robust) likelihood of the wrapped model, so with diag(P) added to R (P's off-diagonal part
+  is left out of the particle weights only);
+* update: b's marginal given z with the pose marginalized over the propagated (prior) cloud, the readings'
+  mean h_bar and covariance C = Cov_w(h(x_i)) under the prior weights: the innovation z - h_bar - b_hat,
+  S = R + P + C, K = P S^-1, b_hat += K (z - h_bar - b_hat), P -= K S K^T.  C is what keeps a bias the pose
+  can explain (a reading pattern the robot moving would make) from being taken for drift.  For readings linear
+  in the pose this is the exact marginal update of b.
 
-R, P and K are diagonal (one bias per channel, independent random walks; only the collapse's spread term is not,
-and its off-diagonal part, ~1e-3 of P, is dropped), so the particle likelihood is the floor model's own per-sensor
-likelihood with z - b_hat and variance sigma^2 + P_c.  The one approximation is the collapse: the correlation a
-frame leaves between pose and bias is forgotten at the next; with the pose's spread (~0.5 mm) far below what a
-bias moves it, that is close to exact (the KF of b given the pose distribution).  Channels whose innovation is
-beyond ``GATE`` sigmas (a spike, a relocalization) or NaN are not updated.
+The approximation is that the pose-bias correlation a frame leaves is not carried to the next (the particles
+and b are kept independent): each frame's two marginals are right, their joint is not.  Measured on a bias
+ramp 25x faster than the HX711's drift (tests/test_drift.py) the bias error is ~1.4x its std (NEES 2.1 per
+channel); the exact alternative, one Kalman mean per particle (the same P for all: H_b = I), loses that
+correlation too once resampling has given every particle one ancestor.  Channels whose innovation is beyond
+``GATE`` sigmas (a misread, a cloud that lost the robot) or NaN are not updated that frame.
 
 ``BiasMeasurement`` wraps a measurement model (``FloorMeasurement``, or an ``AsynchronousMeasurement``: each
-channel at its own time) and keeps (b_hat, P).  The particle filter calls ``begin_frame(dt, log_weights)`` at
-the start of each step; the first likelihood of the step (the propagated particles) is also the bias update's.
+channel at its own time, which it may be given afterwards through its ``measurement`` attribute) and keeps
+(b_hat, P).  The particle filter calls ``begin_frame(dt, log_weights)`` at the start of each step (a model
+without it is stepped as before); the step's first likelihood (the propagated particles) gives the update,
+applied at the next frame's start or when ``bias`` is read.
 """
 
 from __future__ import annotations
@@ -62,20 +68,27 @@ class BiasMeasurement:
         self._p = np.diag(self._pc).copy()
         self._prior_lw: np.ndarray | None = None
         self._pending: tuple | None = None
-        self._z_lw = None
         self._set_noise()
 
     # the bias state ------------------------------------------------------------------------------
 
     @property
     def bias(self) -> np.ndarray:
+        """(S,) [N] b_hat after the last frame."""
         self._apply()
         return self._b.copy()
 
     @property
     def bias_var(self) -> np.ndarray:
+        """(S,) [N^2] diag(P) after the last frame."""
         self._apply()
         return self._p.copy()
+
+    @property
+    def bias_cov(self) -> np.ndarray:
+        """(S, S) [N^2] P after the last frame."""
+        self._apply()
+        return self._pc.copy()
 
     def begin_frame(self, dt: float, log_weights: np.ndarray | None) -> None:
         """A new frame: the last frame's update applied, the random walk over dt [s]; log_weights (N,): the
