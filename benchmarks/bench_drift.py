@@ -8,7 +8,7 @@ model's values, ``floorloc.hx711.HX711Model``: drift 3e-4 of full scale after 5 
 channel at its own sample time, localized by pf with --particles: the position RMSE over the first and the
 last --window minutes, for pf as it is (--drift off) and with each channel's zero drift as a state
 (--drift on, ``floorloc.filters.bias``), or both.  --short S: instead, the cost of the bias state on short runs:
---seeds realistic S-second runs, the position RMSE (after 1 s) with it off and on.
+--seeds realistic (--white: white-noise) S-second runs, the position RMSE (after 1 s) with it off and on.
 """
 
 from __future__ import annotations
@@ -38,6 +38,7 @@ def main() -> None:
     ap.add_argument("--drift", choices=("off", "on", "both"), default="both")
     ap.add_argument("--short", type=float, default=None, help="seconds: the short-run cost instead of the soak")
     ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--white", action="store_true", help="--short: white-noise runs instead of realistic ones")
     args = ap.parse_args()
     floor = Floor(load_config(ROOT / "examples" / "paper_sim.toml"))
     if args.short is not None:
@@ -76,9 +77,10 @@ def main() -> None:
 
 def short_runs(floor: Floor, args) -> dict:
     """The position RMSE [mm] (after 1 s) of --seeds realistic --short-second runs, bias state off and on."""
-    out = {"seconds": args.short, "particles": args.particles, "seeds": args.seeds, "off_mm": [], "on_mm": []}
+    out = {"seconds": args.short, "particles": args.particles, "seeds": args.seeds, "realistic": not args.white}
+    out.update(off_mm=[], on_mm=[])
     for seed in range(args.seeds):
-        run = simulate(floor, "figure8", args.short, rng=np.random.default_rng(seed), realistic=True)
+        run = simulate(floor, "figure8", args.short, rng=np.random.default_rng(seed), realistic=not args.white)
         keep = run.t >= 1.0
         for drift in (False, True):
             traj = localize(

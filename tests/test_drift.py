@@ -114,3 +114,20 @@ def test_localize_composes_it_with_each_channels_own_time(setup):
     assert prepare(est, np.zeros(9) - 0.01, run.controls[0], 0.05)
     assert isinstance(est.measurement, BiasMeasurement)
     assert isinstance(est.measurement.measurement, AsynchronousMeasurement)
+
+
+def test_the_bias_survives_a_switch_of_motion_model(setup):
+    """live with --controls: known-controls and no-controls filters in turn keep one bias estimate."""
+    from floorloc.bench.controls import SwitchingEstimator
+
+    floor, run, bias = setup
+    est = SwitchingEstimator("pf", floor, Options(particles=200, drift=True), np.random.default_rng(1))
+    readings = run.readings + bias
+    for k in range(100):
+        est.step(run.controls[k], readings[k], 0.05)
+    before = est.est.measurement.bias
+    assert np.abs(before).max() > 0.015  # 5 s of the ramp: up to 0.025 N
+    est.step(None, readings[100], 0.05)
+    assert est.switches == 1 and isinstance(est.est.measurement, BiasMeasurement)
+    after = est.est.measurement.bias
+    assert np.abs(after - before).max() < 0.3 * np.abs(before).max(), (before, after)  # not a fresh zero

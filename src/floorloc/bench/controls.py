@@ -44,6 +44,9 @@ class SwitchingEstimator:
         if self.mode is not None:
             self.switches += 1
         self.mode = mode
+        carry = getattr(getattr(self.est, "measurement", None), "carry_bias", None)  # a zero-drift state
+        if carry is not None and old is not None:
+            carry(getattr(old, "measurement", None))
         cloud = getattr(old, "particles", None)
         if cloud is None or not hasattr(self.est, "particles"):
             return  # no cloud to carry over: the new one starts from the initializer

@@ -90,6 +90,13 @@ class BiasMeasurement:
         self._apply()
         return self._pc.copy()
 
+    def carry_bias(self, other) -> None:
+        """Take over another ``BiasMeasurement``'s estimate (a filter replaced mid-run); anything else: nothing."""
+        if isinstance(other, BiasMeasurement) and other.n_sensors == self.n_sensors:
+            other._apply()
+            self._b, self._pc, self._p = other._b.copy(), other._pc.copy(), other._p.copy()
+            self._set_noise()
+
     def begin_frame(self, dt: float, log_weights: np.ndarray | None) -> None:
         """A new frame: the last frame's update applied, the random walk over dt [s]; log_weights (N,): the
         particles' weights before this frame (None: no cloud yet, no update from this frame)."""
