@@ -131,3 +131,40 @@ def test_the_bias_survives_a_switch_of_motion_model(setup):
     assert est.switches == 1 and isinstance(est.est.measurement, BiasMeasurement)
     after = est.est.measurement.bias
     assert np.abs(after - before).max() < 0.3 * np.abs(before).max(), (before, after)  # not a fresh zero
+
+
+def test_localize_drift_option(tmp_path):
+    """--drift on the command line: the same recording, other poses; --no-drift: the default's, bitwise."""
+    from click.testing import CliRunner
+
+    from floorloc.cli import cli
+
+    sim = str(EXAMPLES / "paper_sim.toml")
+    runner = CliRunner()
+    res = runner.invoke(
+        cli,
+        [
+            "simulate",
+            sim,
+            "--trajectory",
+            "circle",
+            "--duration",
+            "2",
+            "--seed",
+            "3",
+            "--realistic",
+            "--out",
+            str(tmp_path / "run"),
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    frames, controls = tmp_path / "run" / "frames.csv", tmp_path / "run" / "controls.csv"
+    poses = {}
+    for extra in ((), ("--drift",), ("--no-drift",)):
+        out = tmp_path / f"est{len(poses)}.tum"
+        args = ["localize", sim, str(frames), "--controls", str(controls), "--particles", "300", *extra]
+        res = runner.invoke(cli, [*args, "--out", str(out)])
+        assert res.exit_code == 0, res.output
+        poses[extra] = [ln for ln in out.read_text().splitlines() if not ln.startswith("#")]
+    assert poses[()] == poses[("--no-drift",)] and poses[()] != poses[("--drift",)]
+    assert len(poses[("--drift",)]) == len(poses[()]) == len(frames.read_text().splitlines()) - 1
