@@ -35,7 +35,20 @@ from floorloc.localization import METHODS
 
 @cli.command()
 @click.argument("config")
-@options.trajectory()
+@options.trajectory(several=True)
+@click.option(
+    "--payload",
+    multiple=True,
+    metavar="ID=T:KG[,T:KG...]",
+    help="Several robots: from time T [s] robot ID carries KG kg more (0: puts it down); once per robot.",
+)
+@click.option(
+    "--present",
+    multiple=True,
+    metavar="ID=T0:T1",
+    help="Several robots: robot ID is put down at T0 and lifted off at T1 [s] (either may be empty: from the "
+    "start, to the end); its files hold those frames.",
+)
 @options.duration(help="Length of the run [s].")
 @click.option("--rate", type=POSITIVE, default=20.0, show_default=True, help="Frame rate [Hz].")
 @options.seed("Seed of the simulation's random generator.")
@@ -56,14 +69,25 @@ from floorloc.localization import METHODS
     help="How far --kidnap carries the robot [m].",
 )
 @click.option("--out", required=True, type=FOLDER, help="Folder for the recording.")
-def simulate(config, trajectory, duration, rate, seed, realistic, kidnap, kidnap_distance, out):
-    """Simulate a run on the floor in CONFIG: writes frames.csv, groundtruth.tum and controls.csv in OUT."""
+def simulate(config, trajectory, payload, present, duration, rate, seed, realistic, kidnap, kidnap_distance, out):
+    """Simulate a run on the floor in CONFIG: writes frames.csv, groundtruth.tum and controls.csv in OUT.
+
+    Several robots ([[robots]]): one --trajectory ID=SPEC each; writes frames.csv and per robot
+    groundtruth_<id>.tum, controls_<id>.csv and mass_<id>.csv."""
     from floorloc.io.runs import RUN_FILES, write_run
     from floorloc.sim import simulate as run_sim
 
     check_output_dir(out, "--out", files=RUN_FILES)
     cfg = load_config(config)
-    kind, waypoints = parse_trajectory(trajectory)
+    if cfg.robots is not None:
+        from floorloc.cli.multi import simulate_several
+
+        return simulate_several(cfg, trajectory, payload, present, duration, rate, seed, realistic, kidnap, out)
+    if payload or present:
+        raise click.UsageError("--payload and --present are for several robots ([[robots]] in the config)")
+    if len(trajectory) > 1:
+        raise click.UsageError("one robot ([robot]) takes one --trajectory")
+    kind, waypoints = parse_trajectory(trajectory[0] if trajectory else "figure8")
     run = run_sim(
         Floor(cfg),
         kind,
@@ -98,9 +122,20 @@ DEMO_FIGURES = ("stress.png", "particles.png", "trajectory.png", "errors.png")
     show_default=True,
     help="Folder for the figures and the recording (run/); made if missing.",
 )
-def demo(config, config_option, trajectory, duration, seed, out):
+@click.option(
+    "--scenario",
+    type=click.Choice(["paper", "multi"]),
+    default="paper",
+    show_default=True,
+    help="paper: one robot, every method (Figs. 3-6); multi: several robots ([[robots]], default the embedded "
+    "two_robots.toml), one picking up a payload, each on a loop of its own: multi.png.",
+)
+@click.pass_context
+def demo(ctx, config, config_option, trajectory, duration, seed, out, scenario):
     """The paper's experiment on the floor in CONFIG (default: the embedded paper simulation): simulate,
-    localize with every method, compare, and draw Figs. 3-6 into OUT.  Nothing is written if anything fails."""
+    localize with every method, compare, and draw Figs. 3-6 into OUT.  Nothing is written if anything fails.
+
+    --scenario multi: several robots on one floor, tracked and weighed; draws multi.png."""
     from floorloc import plots
     from floorloc.cli.floor import write_stress_plot
     from floorloc.demo import check_methods, compare_methods, demo_run
@@ -109,6 +144,12 @@ def demo(config, config_option, trajectory, duration, seed, out):
     if config and config_option:
         raise click.UsageError("give the config once: as the CONFIG argument (--config is its old name)")
     config = config or config_option
+    if scenario == "multi":
+        from floorloc.cli.multi import demo_several
+
+        if ctx.get_parameter_source("trajectory") is not click.core.ParameterSource.DEFAULT:
+            raise click.UsageError("--scenario multi drives each robot on a loop of its own; it takes no --trajectory")
+        return demo_several(config, duration, seed, out)
     check_output_dir(out, "--out", files=(*DEMO_FIGURES, *(f"run/{name}" for name in RUN_FILES)))
     cfg = load_or_default(config)
     fl = Floor(cfg)
@@ -181,7 +222,21 @@ def _mm(value) -> str:
 @cli.command()
 @click.argument("config")
 @click.argument("frames")
-@click.option("--controls", help="controls.csv with the commanded t,v,omega; without it the no-controls motion model.")
+@click.option(
+    "--controls",
+    multiple=True,
+    metavar="[ID=]FILE",
+    help="controls.csv with the commanded t,v,omega; without it the no-controls motion model.  Several robots: "
+    "ID=FILE, once per robot that has them.",
+)
+@click.option(
+    "--robots",
+    type=click.Choice(["config", "auto"]),
+    default="config",
+    show_default=True,
+    help="config: the config's robots; auto: robots of its [robot] type put down and lifted off at unknown "
+    "times, found from the readings (no controls; --out DIR gets track<k>.tum).",
+)
 @options.method(METHODS, "Estimator: particle filter, the paper's particle filter, EKF, or a baseline.")
 @options.particles()
 @options.seed()
@@ -205,18 +260,39 @@ def _mm(value) -> str:
     "Unused for a recording with sample-time columns (t_<id>): each channel is read at its own time."
 )
 @options.drift()
-@click.option("--out", required=True, type=FILE, help="Estimated trajectory (TUM).")
+@click.option(
+    "--out",
+    required=True,
+    type=click.Path(path_type=Path),
+    help="Estimated trajectory (TUM).  Several robots: a folder for <id>.tum and <id>.mass.csv.",
+)
 @mcap_option()
-def localize(config, frames, controls, method, seed, out, mcap, **filter_given):
-    """Localize the robot over a recording FRAMES (frames.csv) of the floor in CONFIG; write its poses as TUM."""
+@click.pass_context
+def localize(ctx, config, frames, controls, robots, method, seed, out, mcap, **filter_given):
+    """Localize the robot over a recording FRAMES (frames.csv) of the floor in CONFIG; write its poses as TUM.
+
+    Several robots ([[robots]], or --robots auto): OUT is a folder; --particles counts per robot."""
     from floorloc.bench.acquisition import recording_columns
     from floorloc.io.recordings import read_controls, read_frames, write_tum
     from floorloc.localization import controls_for_frames, off_floor_warning
     from floorloc.localization import localize as run_localize
 
+    cfg = load_config(config)
+    if cfg.robots is not None or robots == "auto":
+        from floorloc.cli.multi import localize_several
+
+        if mcap is not None:
+            raise click.UsageError("--mcap: one robot only (several robots write a folder of TUM and mass files)")
+        if filter_given.get("drift"):
+            raise click.UsageError("--drift: one robot only (the several-robot filter has no zero-drift state)")
+        opts = filter_options(**filter_given)
+        return localize_several(cfg, frames, controls, robots, method, seed, out, opts)
+    out = FILE.convert(str(out), next(p for p in ctx.command.params if p.name == "out"), ctx)  # a file, as before
+    if len(controls) > 1:
+        raise click.UsageError("one robot ([robot]) takes one --controls FILE")
+    controls = controls[0] if controls else None
     check_output_file(out, "--out", inputs=(config, frames, controls))
     check_output_file(mcap, "--mcap", inputs=(config, frames, controls, out))
-    cfg = load_config(config)
     rec = read_frames(frames, sensor_ids=cfg.sensor_ids, extra_columns=recording_columns(cfg.sensor_ids))
     if len(rec.t) == 0:
         raise FloorlocError(f"{frames}: no frames after the header (an empty recording)")
