@@ -168,3 +168,17 @@ def test_localize_drift_option(tmp_path):
         poses[extra] = [ln for ln in out.read_text().splitlines() if not ln.startswith("#")]
     assert poses[()] == poses[("--no-drift",)] and poses[()] != poses[("--drift",)]
     assert len(poses[("--drift",)]) == len(poses[()]) == len(frames.read_text().splitlines()) - 1
+
+
+def test_drift_is_refused_for_several_robots(tmp_path):
+    from click.testing import CliRunner
+
+    from floorloc.cli import cli
+
+    frames = tmp_path / "frames.csv"
+    frames.write_text("t\n")
+    res = CliRunner().invoke(
+        cli, ["localize", str(EXAMPLES / "two_robots.toml"), str(frames), "--drift", "--out", str(tmp_path / "o")]
+    )
+    assert res.exit_code != 0 and "--drift: one robot only" in res.output, res.output
+    assert not (tmp_path / "o").exists()
