@@ -259,6 +259,7 @@ def _mm(value) -> str:
     "How long the readings lag their timestamps [s] (an HX711 at f SPS: about 1/f); overrides [filter] latency. "
     "Unused for a recording with sample-time columns (t_<id>): each channel is read at its own time."
 )
+@options.drift()
 @click.option(
     "--out",
     required=True,
@@ -282,6 +283,8 @@ def localize(ctx, config, frames, controls, robots, method, seed, out, mcap, **f
 
         if mcap is not None:
             raise click.UsageError("--mcap: one robot only (several robots write a folder of TUM and mass files)")
+        if filter_given.get("drift"):
+            raise click.UsageError("--drift: one robot only (the several-robot filter has no zero-drift state)")
         opts = filter_options(**filter_given)
         return localize_several(cfg, frames, controls, robots, method, seed, out, opts)
     out = FILE.convert(str(out), next(p for p in ctx.command.params if p.name == "out"), ctx)  # a file, as before
