@@ -168,3 +168,22 @@ def test_bad_input_is_one_line(floor, call, message):
     with pytest.raises(FloorlocError, match=message) as info:
         call(floor, spec)
     assert "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize("order", [("r1", "r2"), ("r2", "r1")])
+def test_robots_of_different_types_are_not_swapped_at_the_start(order):
+    """two_robots.toml: r1 (10 kg, four wheels) and r2 (15 kg, three wheels, payload unknown) at rest 1.2 m
+    apart.  Laid on the grid one after another, r1 first, r1 took r2's place (it removes more of the readings
+    there) and r2 r1's, and the filter never recovered; in either order of the list each is found on itself."""
+    floor = Floor(load_config(ROOT / "examples" / "two_robots.toml"))
+    by_id = {r.id: RobotSpec(r.id, r.wheels, r.unit_loads, r.mass, r.payload) for r in floor.robots}
+    specs = [by_id[i] for i in order]
+    n = 12
+    pa, ua = straight((0.28, 0.28), 0.0, 0.1, 0.0, n)
+    pb, ub = straight((1.5, 0.3), np.pi / 2, 0.1, 0.0, n)
+    truth, ctrl = {"r1": pa, "r2": pb}, {"r1": ua, "r2": ub}
+    z = noisy(floor, expected_readings(floor, specs, truth), 9)
+    res = localize_many(floor, specs, DT * np.arange(n), z, ctrl, Options(particles=300), np.random.default_rng(10))
+    for key in ("r1", "r2"):
+        assert np.hypot(*(res[key].poses[-1, :2] - truth[key][-1, :2])) < 0.01
+    assert abs(res["r2"].mass[-1] - 15.0) < 0.1  # kg: no payload, the floor weighs r2 alone

@@ -33,8 +33,10 @@ The scheme (a factored, Rao-Blackwellized particle filter, exact where robots sh
   quadratic forms cost nu^2 per particle, not the floor's sensor count;
 * a new track (the start, a birth, a lost track) comes from an annealed global search of START_PARTICLES on
   the residual readings (the others' expected readings taken off), around the best pose of the robot laid on
-  a grid; robots found together are refined by coordinate descent and those sharing sensors annealed
-  jointly.  It keeps START_PARTICLES until its cloud is compact, then thins to the tracking count.
+  a grid; robots found together are laid on the grid greedily in every distinct order (``_start_orders``),
+  each refined by coordinate descent, the order whose joint fit (masses fitted) has the least chi-square
+  kept, and those sharing sensors annealed jointly.  It keeps START_PARTICLES until its cloud is compact,
+  then thins to the tracking count.
 
 ``localize_many`` runs known robots (controls or none; identities fixed by the controls, resolved at the
 start by competing assignments of the clouds found to the robots); ``localize_auto`` runs robots of one
@@ -77,6 +79,9 @@ JUMP_SIGMAS = 6.0
 #: best are dropped; with more robots than ``MAX_HYPOTHESIS_ROBOTS`` only the first assignment is run.
 HYPOTHESIS_MARGIN = 200.0
 MAX_HYPOTHESIS_ROBOTS = 3
+#: ``search_many`` tries every order of laying the robots on the grid for at most this many robots
+#: (``_start_orders``); above it, the given order and the heaviest first.
+MAX_START_ORDER_ROBOTS = 4
 #: Births: the residual load of the load cells exceeds this fraction of a robot's weight for BIRTH_FRAMES.
 BIRTH_FRACTION = 0.5
 BIRTH_FRAMES = 2
@@ -724,19 +729,12 @@ class MultiRobotFilter:
         times: the greedy first round can put one robot between two), then each annealed in turn on what the
         tracks found and the others' grid poses leave.  Robots the residual has no load for are left out."""
         base = self.residual(z)
-        masses = [0.5 * sum(sp.mass_range) for sp in specs]
-        starts = starts0 = [self._start(sp, mo, m) for sp, mo, m in zip(specs, motions, masses)]
-        found: list = [None] * len(specs)  # (pose, readings, centre) per robot
-        for _ in range(START_ROUNDS if len(specs) > 1 else 1):
-            for i, st in enumerate(starts):
-                others = sum((f[1] for j, f in enumerate(found) if j != i and f is not None), np.zeros(len(z)))
-                found[i] = st.best_pose(base - others)
-            masses = self._fit_masses(specs, masses, found, base)
-            starts = [replace(st, mass=m) for st, m in zip(starts, masses)]
-            found = [
-                None if f is None else (f[0], f[1] * m / s0.mass, f[2]) for f, m, s0 in zip(found, masses, starts0)
-            ]
-            starts0 = starts
+        best = None
+        for order in _start_orders(specs):
+            fit = self._grid_fit(specs, motions, base, order)
+            if best is None or fit[2] < best[2]:  # ties keep the earlier order (the given one first)
+                best = fit
+        found, masses, _ = best
         tracks = []
         for i, (sp, mo) in enumerate(zip(specs, motions)):
             if found[i] is None:
@@ -763,6 +761,28 @@ class MultiRobotFilter:
                 others = sum((t.contrib_mean for j, t in enumerate(tracks) if j not in unit), np.zeros(len(z)))
                 self.joint_search([tracks[j] for j in unit], base - others)
         return tracks
+
+    def _grid_fit(self, specs: list, motions: list, base: np.ndarray, order: tuple) -> tuple:
+        """The robots' grid poses on z (S,) by coordinate descent, the first round greedy in ``order`` (robot
+        indices), then ``START_ROUNDS`` - 1 rounds each laid again on what the others leave; the unknown
+        masses fitted after each round.  -> (found: (pose, readings, centre) or None per robot, masses [kg],
+        the joint fit's chi-square over the finite readings)."""
+        masses = [0.5 * sum(sp.mass_range) for sp in specs]
+        starts = starts0 = [self._start(sp, mo, m) for sp, mo, m in zip(specs, motions, masses)]
+        found: list = [None] * len(specs)  # (pose, readings, centre) per robot
+        for rnd in range(START_ROUNDS if len(specs) > 1 else 1):
+            for i in order if rnd == 0 else range(len(specs)):
+                others = sum((f[1] for j, f in enumerate(found) if j != i and f is not None), np.zeros(len(base)))
+                found[i] = starts[i].best_pose(base - others)
+            masses = self._fit_masses(specs, masses, found, base)
+            starts = [replace(st, mass=m) for st, m in zip(starts, masses)]
+            found = [
+                None if f is None else (f[0], f[1] * m / s0.mass, f[2]) for f, m, s0 in zip(found, masses, starts0)
+            ]
+            starts0 = starts
+        r = base - sum((f[1] for f in found if f is not None), np.zeros(len(base)))
+        ok = np.isfinite(r)
+        return found, masses, float(np.sum(r[ok] ** 2 / self.noise_var[ok]))
 
     def joint_search(self, unit: list[_Track], z: np.ndarray) -> None:
         """Anneal the clouds of robots that share sensors together (one cloud of their joint state, rows
@@ -1018,10 +1038,11 @@ def localize_many(floor, robots, t, frames, controls: dict, options, rng: np.ran
     robot, motion noise); rng: every draw.
     -> id -> ``TrackResult`` over every frame.  A robot whose payload is a range has its mass estimated.
 
-    The robots are found at the first frame one after another on the residual readings; which cloud is which
-    robot is settled by competing assignments (those of robots of one type, for at most
-    ``MAX_HYPOTHESIS_ROBOTS`` robots), the one the readings and the controls explain best kept (compared on
-    the frames every hypothesis explains: none lost, no payload change).
+    The robots are found at the first frame one after another on the residual readings, laid on the grid in
+    the order whose joint fit explains them best (``_start_orders``: a light robot laid first takes a heavier
+    one's place); which cloud is which robot is settled by competing assignments (those of robots of one
+    type, for at most ``MAX_HYPOTHESIS_ROBOTS`` robots), the one the readings and the controls explain best
+    kept (compared on the frames every hypothesis explains: none lost, no payload change).
     """
     from floorloc.localization import motion_model
 
@@ -1082,6 +1103,30 @@ def localize_many(floor, robots, t, frames, controls: dict, options, rng: np.ran
             hypotheses = [h for h in hypotheses if h.log_evidence > best - HYPOTHESIS_MARGIN]
     best = max(hypotheses, key=lambda h: h.log_evidence)
     return _results({tr.id: tr.history for tr in best.tracks})
+
+
+def _start_orders(specs: list) -> list[tuple[int, ...]]:
+    """The orders (robot indices) in which ``search_many`` lays the robots on the grid first: the given one,
+    then, for at most ``MAX_START_ORDER_ROBOTS`` robots, every other order that differs in more than the places
+    of interchangeable robots (one type, mass and payload), else the heaviest first.  Laid greedily one after
+    another, a light robot takes a heavier one's place when it comes first (it removes more of the readings
+    there), and the coordinate descent that follows moves one robot at a time, so it cannot swap them back."""
+    n = len(specs)
+    kinds: list[int] = []
+    for i, sp in enumerate(specs):
+        twin = (sp.mass, sp.payload)
+        same = [j for j in range(i) if sp.same_type(specs[j]) and twin == (specs[j].mass, specs[j].payload)]
+        kinds.append(kinds[same[0]] if same else i)
+    if n > MAX_START_ORDER_ROBOTS:
+        heavy = tuple(sorted(range(n), key=lambda i: -specs[i].mass_range[1]))
+        return [tuple(range(n))] + ([heavy] if heavy != tuple(range(n)) else [])
+    out, seen = [], set()
+    for order in itertools.permutations(range(n)):
+        key = tuple(kinds[i] for i in order)
+        if key not in seen:
+            seen.add(key)
+            out.append(order)
+    return out
 
 
 def _retype(x: np.ndarray, state_dim: int) -> np.ndarray:
