@@ -15,6 +15,7 @@ from floorloc.filters.multi import (
     MultiRobotFilter,
     RobotSpec,
     _groups,
+    _start_orders,
     _update,
     expected_readings,
     localize_auto,
@@ -187,3 +188,15 @@ def test_robots_of_different_types_are_not_swapped_at_the_start(order):
     for key in ("r1", "r2"):
         assert np.hypot(*(res[key].poses[-1, :2] - truth[key][-1, :2])) < 0.01
     assert abs(res["r2"].mass[-1] - 15.0) < 0.1  # kg: no payload, the floor weighs r2 alone
+
+
+def test_start_orders_skip_orders_of_interchangeable_robots(floor):
+    """One type, one mass: the given order only (the search is as before); a payload or a type apart: all."""
+    a = RobotSpec.from_model(floor.robot, "a")
+    b = RobotSpec.from_model(floor.robot, "b")
+    c = RobotSpec.from_model(floor.robot, "c", payload=(0.0, 10.0))
+    assert _start_orders([a]) == [(0,)]
+    assert _start_orders([a, b]) == [(0, 1)]
+    assert _start_orders([a, c]) == [(0, 1), (1, 0)]
+    assert _start_orders([a, b, c]) == [(0, 1, 2), (0, 2, 1), (2, 0, 1)]
+    assert len(_start_orders([a, b, c, c, b])) == 2  # above MAX_START_ORDER_ROBOTS: given, heaviest first
