@@ -191,10 +191,11 @@ def test_robots_of_different_types_are_not_swapped_at_the_start(order):
 
 
 def test_start_orders_skip_orders_of_interchangeable_robots(floor):
-    """One type, one mass: the given order only (the search is as before); a payload or a type apart: all."""
+    """One geometry (masses apart or not): the given order only, as before (the identity hypotheses tell those
+    robots apart); robots of other geometries: every distinct order."""
     a = RobotSpec.from_model(floor.robot, "a")
-    b = RobotSpec.from_model(floor.robot, "b")
-    c = RobotSpec.from_model(floor.robot, "c", payload=(0.0, 10.0))
+    b = RobotSpec.from_model(floor.robot, "b", payload=(0.0, 10.0))
+    c = RobotSpec("c", [[0.2, 0.0], [-0.1, 0.12], [-0.1, -0.12]], [9.81 / 3] * 3, 15.0, (0.0, 10.0))
     assert _start_orders([a]) == [(0,)]
     assert _start_orders([a, b]) == [(0, 1)]
     assert _start_orders([a, c]) == [(0, 1), (1, 0)]

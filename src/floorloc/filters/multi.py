@@ -1108,14 +1108,15 @@ def localize_many(floor, robots, t, frames, controls: dict, options, rng: np.ran
 def _start_orders(specs: list) -> list[tuple[int, ...]]:
     """The orders (robot indices) in which ``search_many`` lays the robots on the grid first: the given one,
     then, for at most ``MAX_START_ORDER_ROBOTS`` robots, every other order that differs in more than the places
-    of interchangeable robots (one type, mass and payload), else the heaviest first.  Laid greedily one after
-    another, a light robot takes a heavier one's place when it comes first (it removes more of the readings
-    there), and the coordinate descent that follows moves one robot at a time, so it cannot swap them back."""
+    of robots of one geometry (``RobotSpec.same_type``: which of those is which is the identity hypotheses'
+    work in ``localize_many``, so their start is the given order's, as before), else the heaviest first.
+    Laid greedily one after another, a light robot takes a heavier one's place when it comes first (it removes
+    more of the readings there), and the coordinate descent that follows moves one robot at a time, so it
+    cannot swap them back."""
     n = len(specs)
     kinds: list[int] = []
     for i, sp in enumerate(specs):
-        twin = (sp.mass, sp.payload)
-        same = [j for j in range(i) if sp.same_type(specs[j]) and twin == (specs[j].mass, specs[j].payload)]
+        same = [j for j in range(i) if sp.same_type(specs[j])]
         kinds.append(kinds[same[0]] if same else i)
     if n > MAX_START_ORDER_ROBOTS:
         heavy = tuple(sorted(range(n), key=lambda i: -specs[i].mass_range[1]))
