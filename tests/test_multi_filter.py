@@ -9,7 +9,16 @@ import pytest
 
 from floorloc.config import load_config
 from floorloc.errors import FloorlocError
-from floorloc.evaluation.multi import identity_switches, joint_pcrb, match_tracks, ospa, ospa_series
+from floorloc.evaluation.multi import (
+    gospa,
+    gospa_series,
+    identity_switches,
+    joint_pcrb,
+    match_tracks,
+    ospa,
+    ospa_series,
+)
+from floorloc.evaluation.robots import score_tracks
 from floorloc.evaluation.pcrb import position_bound
 from floorloc.filters.multi import (
     MultiRobotFilter,
@@ -112,6 +121,42 @@ def test_robots_sharing_pedestals_track_near_the_joint_bound(floor):
         assert ratio < 1.6
 
 
+def test_joint_pcrb_of_robots_put_down_and_lifted_off(floor):
+    """The bound of a run with robots put down late or lifted off early (``present``): the same as the
+    all-present one while everyone is on the floor, the start's prior at a put-down, nothing after a lift-off."""
+    n = 40
+    specs = [RobotSpec.from_model(floor.robot, "a"), RobotSpec.from_model(floor.robot, "b", payload=(0.0, 10.0))]
+    pa, ua = straight((0.95, 0.75), 0.0, 0.04, 0.3, n)  # neighbouring panels: the robots' errors couple
+    pb, ub = straight((1.45, 1.05), 2.0, 0.06, -0.2, n)
+    truth, ctrl = {"a": pa, "b": pb}, {"a": ua, "b": ub}
+    full = joint_pcrb(floor, specs, truth, ctrl, Options(), DT)
+    # b lifted off after frame 24: the same bound up to there (both states), then b has no rows.
+    lift = joint_pcrb(floor, specs, truth, ctrl, Options(), DT, present={"b": np.arange(n) < 25})
+    np.testing.assert_allclose(lift.full[:25], full.full[:25], rtol=1e-9, atol=1e-15)
+    assert np.isnan(lift.pose["b"][25:]).all() and np.isnan(lift.mass_var["b"][25:]).all()
+    assert np.isfinite(lift.pose["a"]).all()
+    assert not np.allclose(lift.pose["a"][25:], full.pose["a"][25:], rtol=1e-6)  # a no longer shares with b
+    # A present window over the whole run is the all-present bound.
+    always = joint_pcrb(floor, specs, truth, ctrl, Options(), DT, present={"b": np.ones(n, bool)})
+    np.testing.assert_array_equal(always.full, full.full)
+    # b put down at frame 15 (its rows before may be NaN): until then a's bound is a's alone; at the put-down b
+    # starts from the start's prior, as b alone from frame 15 does (to the weak coupling of a's pedestals).
+    late = {"a": pa, "b": np.where(np.arange(n)[:, None] < 15, np.nan, pb)}
+    put = joint_pcrb(floor, specs, late, ctrl, Options(), DT, present={"b": np.arange(n) >= 15})
+    alone_a = joint_pcrb(floor, specs[:1], {"a": pa}, {"a": ua}, Options(), DT)
+    np.testing.assert_allclose(put.pose["a"][:15], alone_a.pose["a"][:15], rtol=1e-12)
+    assert np.isnan(put.pose["b"][:15]).all()
+    alone_b = joint_pcrb(floor, specs[1:], {"b": pb[15:]}, {"b": ub[15:]}, Options(), DT)
+    # Exactly so for b alone on the floor, put down at frame 15.
+    solo = joint_pcrb(floor, specs[1:], {"b": late["b"]}, {"b": ub}, Options(), DT, present={"b": np.arange(n) >= 15})
+    np.testing.assert_allclose(solo.full[15:], alone_b.full, rtol=1e-9, atol=1e-15)
+    ratio = np.sqrt(put.pose["b"][15, 0, 0] / alone_b.pose["b"][0, 0, 0])
+    assert 1.0 <= ratio < 1.2  # a's uncertainty on the shared pedestals adds a little
+    # and far from what b would know had it been on the floor from the start
+    assert put.pose["b"][15, 0, 0] > 1.5 * full.pose["b"][15, 0, 0]
+    assert put.mass_var["b"][15] > 4 * full.mass_var["b"][15]
+
+
 def test_ospa_on_hand_made_sets():
     assert ospa(np.zeros((0, 2)), np.zeros((0, 2))) == 0.0
     assert ospa([[0.0, 0.0]], np.zeros((0, 2))) == pytest.approx(0.1)
@@ -137,6 +182,37 @@ def test_ospa_series_matching_and_switches_on_hand_made_tracks():
     late = {"x": (t[3:], ra[1][3:])}  # a track born at frame 3 on robot a; robot b never tracked
     series = ospa_series(t, {"a": ra, "b": rb}, late)
     np.testing.assert_allclose(series, [0.1, 0.1, 0.1, np.sqrt(0.1**2 / 2), np.sqrt(0.1**2 / 2), np.sqrt(0.1**2 / 2)])
+
+
+def test_gospa_on_hand_made_sets():
+    """GOSPA (alpha = 2): d^p per assigned pair, c^p / 2 per missed or false target, not normalized."""
+    assert gospa(np.zeros((0, 2)), np.zeros((0, 2))).distance == 0.0
+    one_missed = gospa([[0.0, 0.0]], np.zeros((0, 2)))
+    assert (one_missed.distance, one_missed.missed, one_missed.false) == (pytest.approx(np.sqrt(0.005)), 1, 0)
+    g = gospa([[0.0, 0.0], [1.0, 0.0]], [[1.0, 0.03]])  # one pair 3 cm apart, one robot missed
+    assert (g.assigned, g.missed, g.false) == (1, 1, 0)
+    assert g.localization == pytest.approx(0.03**2) and g.distance == pytest.approx(np.sqrt(0.03**2 + 0.005))
+    far = gospa([[0.0, 0.0]], [[3.0, 4.0]])  # beyond the cut-off: one missed and one false
+    assert (far.assigned, far.missed, far.false, far.distance) == (0, 1, 1, pytest.approx(0.1))
+    g = gospa([[0.0, 0.0], [0.05, 0.0]], [[0.05, 0.0], [0.1, 0.0], [2.0, 2.0]])  # the optimal assignment
+    assert (g.assigned, g.false) == (2, 1) and g.distance == pytest.approx(np.sqrt(2 * 0.05**2 + 0.005))
+
+
+def test_a_track_left_behind_is_charged_at_every_frame():
+    """A track that lingers after its robot was lifted off costs the cut-off at each of those frames, as the
+    OSPA definition (and Stone Soup's OSPAMetric) has it; score_tracks scores every frame with a robot or track."""
+    t = np.arange(10) * 0.05
+    robot = {"a": (t[:5], np.column_stack([t[:5], np.zeros(5), np.zeros(5)]))}
+    track = {"track0": (t, np.column_stack([t, np.full(10, 0.001), np.zeros(10)]))}
+    s = score_tracks(robot, track)
+    assert s["n_frames"] == 10 and s["ospa_max"] == pytest.approx(0.1)
+    assert s["ospa_mean"] == pytest.approx((5 * 0.001 + 5 * 0.1) / 10)
+    assert s["gospa_mean"] == pytest.approx((5 * 0.001 + 5 * np.sqrt(0.005)) / 10)
+    assert (s["gospa_missed"], s["gospa_false"]) == (0, 5) and s["gospa_localization"] == pytest.approx(0.001)
+    assert s["tracks"] == {"track0": "a"} and s["identity_switches"] == 0
+    # The series: at frames where neither exists, 0.
+    series = gospa_series(np.array([0.0, 0.6]), robot, {"x": (t[:1], np.zeros((1, 3)))}, max_dt=0.025)
+    assert [g.distance for g in series] == [0.0, 0.0]
 
 
 def test_a_robot_put_down_is_found(floor):

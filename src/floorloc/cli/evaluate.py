@@ -180,7 +180,7 @@ def evaluate(
     for key, value in summary.items():
         if key.startswith("align_") and found is None:
             continue
-        table.add_row(key, _fmt_value(key, value))
+        table.add_row(key, _fmt_value(key, value, start=float(t_gt[0])))
     Console().print(table)
 
 
@@ -197,13 +197,17 @@ def _evaluation_plots(t_gt, gt, t_est, est, offset, max_dt, plot_dir: Path, cfg)
     )
 
 
-def _fmt_value(key: str, value) -> str:
-    """One figure of ``evaluate``'s table with its unit: mm, degrees, s, poses, a fraction or a correlation."""
+def _fmt_value(key: str, value, start: float = 0.0) -> str:
+    """One figure of ``evaluate``'s table with its unit: mm, degrees, s, poses, a fraction or a correlation.
+    ``converged_at`` (a time on the truth's clock, an epoch time for a recording) is shown from ``start`` [s],
+    the run's first ground-truth time."""
     if value is None:
         return "never" if "converge" in key else "-"
     if key.startswith("n_") or key == "n":
         return f"{value} poses"
-    if key in ("time_offset", "align_second_offset", "converged_at"):
+    if key == "converged_at":
+        return f"{value - start:.3f} s from the start"
+    if key in ("time_offset", "align_second_offset"):
         return f"{value:.4f} s"  # may be an epoch time: every digit to the ms counts
     if key.startswith("time_"):
         return f"{value:.4g} s"

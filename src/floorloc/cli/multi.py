@@ -246,7 +246,7 @@ def evaluate_several(config, gt_dir, est_dir, controls, max_dt, offset, as_json,
         raise FloorlocError(f"--est {est_dir}: no {missing}.tum for robot {quote(missing)} of {gt_dir}")
     masses = {rid: read_mass(gt_dir / f"mass_{rid}.csv")[:2] for rid in ids if (gt_dir / f"mass_{rid}.csv").exists()}
     bounds = {}
-    if config is not None:
+    if config is not None and by_id:  # the joint PCRB of the robots' estimates by id (the tracks': OSPA, GOSPA)
         fl = Floor(load_config(config))
         if fl.cfg.robots is None:
             raise FloorlocError(f"{config}: the joint PCRB needs the run's [[robots]] config (it has one [robot])")
@@ -257,7 +257,7 @@ def evaluate_several(config, gt_dir, est_dir, controls, max_dt, offset, as_json,
             u[rid] = controls_for_frames(truth[rid][0], t_u, rows)
         bounds = joint_bounds(fl, robot_specs(fl), truth, u, masses)
     elif controls:
-        raise click.UsageError("--controls (for the joint PCRB) needs CONFIG")
+        raise click.UsageError("--controls (for the joint PCRB) needs CONFIG and estimates by id (<id>.tum)")
 
     summary: dict = {"robots": {}}
     names = ids if by_id else tracks
@@ -272,7 +272,8 @@ def evaluate_several(config, gt_dir, est_dir, controls, max_dt, offset, as_json,
     if as_json:
         click.echo(json.dumps(summary))
         return
-    _print_several(Console(), summary, est_dir, gt_dir)
+    start = min(float(t[0]) for t, _ in truth.values())  # the run's start: its first frame with a robot
+    _print_several(Console(), summary, est_dir, gt_dir, start)
 
 
 def _several_plot(config, truth, estimates, masses, est_masses, offset, matched, plot_dir) -> None:
@@ -290,7 +291,7 @@ def _several_plot(config, truth, estimates, masses, est_masses, offset, matched,
     plots.multi_robot_figure(cfg, truths, {k: shown[k] for k in truths}, mass, Path(plot_dir) / MULTI_FIGURE)
 
 
-def _print_several(console, summary: dict, est_dir, gt_dir) -> None:
+def _print_several(console, summary: dict, est_dir, gt_dir, start: float = 0.0) -> None:
     from rich.table import Table
 
     robots = summary["robots"]
@@ -299,9 +300,9 @@ def _print_several(console, summary: dict, est_dir, gt_dir) -> None:
         table.add_column("figure")
         for rid in robots:
             table.add_column(rid, justify="right")
-        keys = [k for k in next(iter(robots.values())) if k != "mass_changes"]
+        keys = [k for k in next(iter(robots.values())) if k not in ("mass_changes", "mass_known")]
         for key in keys:
-            table.add_row(key, *(_mass_or(key, f.get(key)) for f in robots.values()))
+            table.add_row(key, *(_mass_or(key, f.get(key), f.get("mass_known"), start) for f in robots.values()))
         console.print(table)
         for rid, f in robots.items():
             for c in f.get("mass_changes", []):
@@ -316,20 +317,26 @@ def _print_several(console, summary: dict, est_dir, gt_dir) -> None:
                 change = f"{c['before']:g} -> {c['after']:g} kg at {c['t']:.3f} s"
                 console.print(f"{rid}: payload {change}: mass error " + (", ".join(parts) or "-"))
     if "ospa_mean" in summary:
+        loc = summary["gospa_localization"]
         console.print(
-            f"tracks against robots: OSPA (cut-off 0.1 m, order 2) mean {summary['ospa_mean'] * 1e3:.4g} mm, "
-            f"max {summary['ospa_max'] * 1e3:.4g} mm; {summary['identity_switches']} identity switches; "
-            f"{summary['n_tracks']} tracks: "
+            f"tracks against robots, over {summary['n_frames']} frames (every frame with a robot or a track; "
+            "cut-off 0.1 m, order 2):\n"
+            f"  OSPA mean {summary['ospa_mean'] * 1e3:.4g} mm, max {summary['ospa_max'] * 1e3:.4g} mm\n"
+            f"  GOSPA (alpha 2) mean {summary['gospa_mean'] * 1e3:.4g} mm, max {summary['gospa_max'] * 1e3:.4g} mm; "
+            f"localization {'-' if loc is None else f'{loc * 1e3:.4g} mm'} (RMS of the assigned), "
+            f"{summary['gospa_missed']} missed and {summary['gospa_false']} false (robot or track frames)\n"
+            f"  {summary['identity_switches']} identity switches; {summary['n_tracks']} tracks: "
             + (", ".join(f"{k} -> {v}" for k, v in summary["tracks"].items()) or "none matched")
         )
 
 
-def _mass_or(key, value) -> str:
+def _mass_or(key, value, known: bool | None = None, start: float = 0.0) -> str:
+    """A robot's figure as text: masses in kg ("-" for a mass the filter was given), the rest as evaluate's."""
     from floorloc.cli.evaluate import _fmt_value
 
     if key.startswith("mass_") and value is not None:
-        return f"{value:.4g} kg"
-    return _fmt_value(key, value)
+        return "-" if known else f"{value:.4g} kg"
+    return _fmt_value(key, value, start)
 
 
 # ----------------------------------------------------------------------------- demo
@@ -384,7 +391,7 @@ def demo_several(config, duration, seed, out) -> None:
             f"{s['position_rmse'] * 1e3:.3g}",
             "never" if s["converged_at"] is None else f"{s['converged_at']:.2f}",
             "-" if s["position_rmse_converged"] is None else f"{s['position_rmse_converged'] * 1e3:.3g}",
-            f"{s['mass_rmse']:.3g}",
+            "-" if s.get("mass_known") or s["mass_rmse"] is None else f"{s['mass_rmse']:.3g}",
             after or "-",
         )
     console.print(table)

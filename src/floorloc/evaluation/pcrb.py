@@ -20,7 +20,15 @@ if TYPE_CHECKING:  # the floor and the models (numba, the plate) are only needed
     from floorloc.floor import Floor
 
 
-def pcrb_recursion(F: np.ndarray, Q: np.ndarray, H: np.ndarray, R: np.ndarray, J0: np.ndarray) -> np.ndarray:
+def pcrb_recursion(
+    F: np.ndarray,
+    Q: np.ndarray,
+    H: np.ndarray,
+    R: np.ndarray,
+    J0: np.ndarray,
+    active: np.ndarray | None = None,
+    birth: np.ndarray | None = None,
+) -> np.ndarray:
     """The recursive posterior Cramer-Rao bound for additive Gaussian noise (Tichavsky et al. 1998).
 
     x_k = f(x_{k-1}) + w_k, w_k ~ N(0, Q_k); z_k = h(x_k) + v_k, v_k ~ N(0, R), with F_k, H_k
@@ -35,10 +43,19 @@ def pcrb_recursion(F: np.ndarray, Q: np.ndarray, H: np.ndarray, R: np.ndarray, J
     R (S, S): the measurement noise covariance, positive definite.
     J0 (n, n): the information about x_0 (its measurement and any prior), positive semi-definite: the
     recursion needs no inverse of J_{k-1}.
-    -> P (T, n, n) = J_k^-1, the bound on the covariance of any unbiased estimator of x_k.
+    active (T, n) bool, optional: the components that exist at each step (a robot put down late or lifted off
+    early).  A component leaves the state when it stops being active (its information is marginalized out:
+    the Schur complement), and one that becomes active at step k > 0 starts afresh with the prior information
+    ``birth`` (n, n) (its block; the recursion adds H_k's information).  J0 then covers the components active
+    at step 0.  F and Q must not couple a continuing component with one that enters or leaves (per robot
+    blocks do not); rows of F, Q and H of inactive components are not read.
+    -> P (T, n, n) = J_k^-1, the bound on the covariance of any unbiased estimator of x_k; with ``active``,
+    NaN in the rows and columns of the components inactive at step k.
     For a linear-Gaussian system this is the Kalman filter's covariance, exactly.
     FloorlocError if some J_k is singular (the data do not fix the state at that step).
     """
+    if active is not None and not np.all(active):
+        return _pcrb_windows(F, Q, H, R, J0, np.asarray(active, dtype=bool), birth)
     F = np.asarray(F, dtype=float)
     H = np.asarray(H, dtype=float)
     T, n = F.shape[0], F.shape[1]
@@ -56,6 +73,55 @@ def pcrb_recursion(F: np.ndarray, Q: np.ndarray, H: np.ndarray, R: np.ndarray, J
         jk = d22 - d12.T @ np.linalg.solve(J[k - 1] + d11, d12)
         J[k] = 0.5 * (jk + jk.T)
     return _covariances(J)
+
+
+def _pcrb_windows(F, Q, H, R, J0, active: np.ndarray, birth) -> np.ndarray:
+    """``pcrb_recursion`` over a state whose components come and go (``active`` (T, n))."""
+    F = np.asarray(F, dtype=float)
+    H = np.asarray(H, dtype=float)
+    T, n = F.shape[0], F.shape[1]
+    if active.shape != (T, n):
+        raise ValueError(f"active must be (T, n) = ({T}, {n}) (got {active.shape})")
+    if birth is None:
+        raise ValueError("active needs birth, the prior information of a component put down after step 0")
+    birth = np.asarray(birth, dtype=float).reshape(n, n)
+    Q = np.broadcast_to(np.asarray(Q, dtype=float), (T, n, n))
+    r_inv = np.linalg.inv(np.asarray(R, dtype=float))
+    P = np.full((T, n, n), np.nan)
+    J_prev = np.zeros((0, 0))
+    for k in range(T):
+        cur = np.flatnonzero(active[k])
+        if k == 0:  # J0 holds the first measurement's information
+            Jk = np.asarray(J0, dtype=float)[np.ix_(cur, cur)].copy()
+        else:
+            Hk = H[k][:, cur]
+            Jk = Hk.T @ r_inv @ Hk
+            prev = np.flatnonzero(active[k - 1])
+            keep = np.isin(prev, cur)  # of the previous components, those that go on
+            Jm = J_prev
+            if not keep.all():  # lifted off: marginalize them out of the information (Schur complement)
+                a, b = np.flatnonzero(keep), np.flatnonzero(~keep)
+                Jm = Jm[np.ix_(a, a)] - Jm[np.ix_(a, b)] @ np.linalg.solve(Jm[np.ix_(b, b)], Jm[np.ix_(b, a)])
+            go_on = prev[keep]
+            at = np.searchsorted(cur, go_on)
+            if go_on.size:
+                ix = np.ix_(go_on, go_on)
+                qi = np.linalg.inv(Q[k][ix])
+                f = F[k][ix]
+                d12 = -f.T @ qi
+                d11 = -d12 @ f
+                Jk[np.ix_(at, at)] += qi - d12.T @ np.linalg.solve(Jm + d11, d12)
+            new = np.flatnonzero(~np.isin(cur, prev))  # put down at k: the start's prior
+            Jk[np.ix_(new, new)] += birth[np.ix_(cur[new], cur[new])]
+        Jk = 0.5 * (Jk + Jk.T)
+        J_prev = Jk
+        if cur.size:
+            try:
+                Pk = _covariances(Jk[None])[0]
+            except FloorlocError as exc:
+                raise FloorlocError(str(exc).replace("step 0", f"step {k}")) from None
+            P[k][np.ix_(cur, cur)] = Pk
+    return P
 
 
 def _covariances(J: np.ndarray) -> np.ndarray:
