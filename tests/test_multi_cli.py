@@ -18,8 +18,10 @@ from floorloc.io.recordings import read_controls, read_mass, read_tum
 from floorloc.robot import wheel_loads, wheel_positions
 
 TWO = EXAMPLES / "two_robots.toml"
-W1 = [[0.4, 0.4], [1.0, 0.4], [1.0, 0.6]]
-W2 = [[1.5, 1.3], [2.0, 1.3], [2.0, 1.0]]
+DOCS = EXAMPLES.parent / "docs" / "multi.md"
+# The shipped waypoints of docs/multi.md's commands (x, y [m]).
+W1 = np.loadtxt(EXAMPLES / "w1.csv", delimiter=",", skiprows=1).tolist()
+W2 = np.loadtxt(EXAMPLES / "w2.csv", delimiter=",", skiprows=1).tolist()
 
 
 def invoke(*args):
@@ -35,10 +37,41 @@ def _waypoints(tmp, name, points):
 def _two(tmp):
     return [
         "--trajectory",
-        f"r1=waypoints:{_waypoints(tmp, 'w1.csv', W1)}",
+        f"r1=waypoints:{EXAMPLES / 'w1.csv'}",
         "--trajectory",
-        f"r2=waypoints:{_waypoints(tmp, 'w2.csv', W2)}",
+        f"r2=waypoints:{EXAMPLES / 'w2.csv'}",
     ]
+
+
+def _doc_commands() -> list[list[str]]:
+    """The floorloc commands of docs/multi.md's first sh block, continuation lines joined, comments dropped."""
+    import shlex
+
+    text = DOCS.read_text()
+    block = text.split("```sh\n", 1)[1].split("```", 1)[0].replace("\\\n", " ")
+    return [shlex.split(line, comments=True)[1:] for line in block.splitlines() if line.startswith("floorloc ")]
+
+
+def test_the_docs_first_commands_run_as_written(tmp_path, monkeypatch):
+    """docs/multi.md: simulate with the shipped waypoints (r2 lifted off at 5 s), localize, evaluate with the
+    joint PCRB, run as written from a folder holding examples/ (localize with fewer particles, to be quick)."""
+    simulate, localize, evaluate = _doc_commands()[:3]
+    assert simulate[0] == "simulate" and "--present" in simulate and localize[0] == "localize"
+    (tmp_path / "examples").symlink_to(EXAMPLES)
+    monkeypatch.chdir(tmp_path)
+    res = invoke(*simulate)
+    assert res.exit_code == 0, res.output
+    t_r2, _ = read_tum(tmp_path / "run" / "groundtruth_r2.tum")
+    assert (t_r2[0], t_r2[-1]) == (0.0, 4.95)  # lifted off at 5 s
+    res = invoke(*localize, "--particles", "300", "--seed", "3")
+    assert res.exit_code == 0, res.output
+    res = invoke(*evaluate, "--json")
+    assert res.exit_code == 0, res.output
+    figures = json.loads(res.stdout)["robots"]
+    assert (figures["r1"]["n"], figures["r2"]["n"]) == (121, 100)  # r2 scored while it is on the floor
+    for rid in ("r1", "r2"):
+        assert 0 < figures[rid]["pcrb_position_rms"] < 0.005 and figures[rid]["position_rmse_converged"] < 0.02
+    assert figures["r1"]["mass_known"] and not figures["r2"]["mass_known"]
 
 
 # ----------------------------------------------------------------------------- config

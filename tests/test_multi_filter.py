@@ -18,8 +18,8 @@ from floorloc.evaluation.multi import (
     ospa,
     ospa_series,
 )
-from floorloc.evaluation.robots import score_tracks
 from floorloc.evaluation.pcrb import position_bound
+from floorloc.evaluation.robots import score_tracks
 from floorloc.filters.multi import (
     MultiRobotFilter,
     RobotSpec,

@@ -25,6 +25,9 @@ from floorloc.io.files import check_output_dir, write_tree
 
 #: ``--robots auto`` names its tracks track<k> (their files track<k>.tum, track<k>.mass.csv).
 TRACK_PREFIX = "track"
+#: The most robots ``localize`` tracks on one floor: the filter's cost is measured up to 10 (docs/multi.md);
+#: 55 robots with 20 particles each ran 300 s without finishing the start.
+MAX_LOCALIZED_ROBOTS = 10
 
 
 def robot_values(values: Sequence[str], option: str, ids: Sequence[str]) -> dict[str, str]:
@@ -167,6 +170,11 @@ def localize_several(cfg, frames, controls, robots, method, seed, out, opts) -> 
         ids = []
     else:
         ids = [r.id for r in cfg.robots]
+        if len(ids) > MAX_LOCALIZED_ROBOTS:
+            raise FloorlocError(
+                f"[[robots]]: {len(ids)} robots; localize tracks at most {MAX_LOCALIZED_ROBOTS} on one floor (the "
+                f"filter is measured up to that; {len(ids)} would run for many minutes without a result)"
+            )
         controls = robot_values(controls, "--controls", ids)
         check_output_dir(out, "--out", files=[f"{i}{ext}" for i in ids for ext in (".tum", ".mass.csv")])
     rec = read_frames(frames, sensor_ids=cfg.sensor_ids, extra_columns=recording_columns(cfg.sensor_ids))

@@ -119,8 +119,12 @@ class StressSensor(_SensorBase):
 Sensor = Annotated[LoadCell | StressSensor, Field(discriminator="kind")]
 
 
+#: The most a robot may weigh, payload included [kg]: 100 t (a forklift with its load is ~10 t).
+MAX_ROBOT_MASS = 1e5
+
+
 class Robot(_Frozen):
-    mass: float = Field(gt=0, le=1e5, description="[kg]; at most 100 t (a forklift with its load is ~10 t)")
+    mass: float = Field(gt=0, le=MAX_ROBOT_MASS, description="[kg]; at most 100 t (a forklift with its load is ~10 t)")
     wheels: tuple[Point, ...] = Field(description="contact points in the body frame, x forward [m]; 3 or more")
     center_of_mass: Point = Field(description="in the body frame [m]")
 
@@ -178,6 +182,21 @@ class FleetRobot(Robot):
             if lo > hi:
                 raise ValueError(f"min {fmt(lo)} kg is above max {fmt(hi)} kg (got {fmt(list(v))})")
         return v
+
+    @model_validator(mode="after")
+    def _loaded_mass(self):
+        if self.payload is not None and self.mass + self.payload[1] > MAX_ROBOT_MASS:
+            _raise_problems(
+                "FleetRobot",
+                [
+                    (
+                        ("payload",),
+                        f"robot {quote(self.id)}: mass {fmt(self.mass)} kg plus max {fmt(self.payload[1])} kg is "
+                        f"more than a robot may weigh ({fmt(MAX_ROBOT_MASS)} kg, 100 t)",
+                    )
+                ],
+            )
+        return self
 
 
 #: A robot id as it may appear in a file name (groundtruth_<id>.tum).
