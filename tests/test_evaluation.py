@@ -435,3 +435,26 @@ def test_bound_on_a_floor_whose_first_frame_shows_no_heading():
     assert np.isfinite(P).all()
     assert ev.heading_bound(P)[0] == pytest.approx(np.pi / np.sqrt(3), rel=1e-2)  # the prior's, at the start
     assert ev.position_bound(P)[-1] < 1e-3
+
+
+def test_evaluate_prints_converged_at_from_the_runs_start(tmp_path):
+    """A recording on the epoch clock: the text shows converged_at from the truth's first pose, the JSON keeps
+    the clock's time."""
+    import json
+
+    from click.testing import CliRunner
+
+    from floorloc.cli import cli
+
+    t = 1.7e9 + 0.05 * np.arange(40)
+    pose = np.column_stack([0.5 + 0.01 * np.arange(40), np.full(40, 0.5), np.zeros(40)])
+    est = pose + np.where(np.arange(40)[:, None] < 10, [0.02, 0.0, 0.0], 0.0)  # converged from frame 10
+    for name, p in (("gt.tum", pose), ("est.tum", est)):
+        rows = "".join(f"{tk:.3f} {x} {y} 0 0 0 {np.sin(th / 2)} {np.cos(th / 2)}\n" for tk, (x, y, th) in zip(t, p))
+        (tmp_path / name).write_text(rows)
+    args = ["evaluate", "--gt", str(tmp_path / "gt.tum"), "--est", str(tmp_path / "est.tum")]
+    res = CliRunner().invoke(cli, args)
+    assert res.exit_code == 0, res.output
+    assert "0.500 s from the start" in res.output and "1700000000" not in res.output
+    figures = json.loads(CliRunner().invoke(cli, [*args, "--json"]).stdout)
+    assert figures["converged_at"] == pytest.approx(t[10])
