@@ -50,6 +50,22 @@ def reachable(extent, wheels: np.ndarray, poses: np.ndarray) -> np.ndarray:
     return ((w[..., 0] >= m) & (w[..., 0] <= lx - m) & (w[..., 1] >= m) & (w[..., 1] <= ly - m)).all(axis=1)
 
 
+def position_box(extent, wheels: np.ndarray, theta: np.ndarray) -> np.ndarray:
+    """Where the robot's reference point may be at each heading with every wheel on the floor, edges included.
+
+    At a fixed heading the wheels move rigidly with (x, y), so the reachable positions are a rectangle:
+    extent (Lx, Ly) [m], wheels (n, 2) [m], theta (M,) [rad] -> (M, 4) [m] rows (x0, x1, y0, y1); empty
+    (x1 < x0 or y1 < y0) at a heading where the robot does not fit.
+    """
+    th = np.asarray(theta, dtype=float).reshape(-1)
+    w = np.asarray(wheels, dtype=float)
+    c, s = np.cos(th)[:, None], np.sin(th)[:, None]
+    wx = c * w[:, 0] - s * w[:, 1]
+    wy = s * w[:, 0] + c * w[:, 1]
+    lx, ly = extent
+    return np.column_stack([-wx.min(axis=1), lx - wx.max(axis=1), -wy.min(axis=1), ly - wy.max(axis=1)])
+
+
 def half_turn_offset(wheels: np.ndarray, loads: np.ndarray, tol: float = 1e-9) -> np.ndarray | None:
     """The body point a (2,) [m] the robot is symmetric about under a half turn, or None if it is not.
 

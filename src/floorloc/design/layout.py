@@ -5,8 +5,11 @@ The **design bound** of a layout is the mean over poses of the single-frame posi
 uniform headings, from an explicit seeded Generator, once: every layout is scored on the same poses.
 
 A layout is **admissible** when every load cell stays in compression (reading > 0, the plate's
-self-weight included) for every pose of a check grid over the reachable region, and none carries more
-than its ``capacity``.
+self-weight included) for every reachable pose (every wheel on the floor, edges included), none carries
+more than its ``capacity`` and the deflection stays within ``max_deflection``.  The search checks a grid
+of poses that includes the region's boundary (a wheel on an edge, where a reaction is most negative);
+every reported figure is then refined by local minimizations over the pose from the grid's worst poses
+(``refine_extremes``), and worst poses found beyond the grid's are added to it and the swaps rerun.
 
 Load cells are springs under the plate, so every layout is a different FEM.  ``LayoutModel`` solves one
 base structure (the plate on the cells of a starting layout) for the fields of every candidate slot, then
@@ -31,18 +34,30 @@ from types import SimpleNamespace
 
 import numba
 import numpy as np
+from scipy.optimize import minimize
 
-from floorloc.design.bounds import WEAK_PRIOR, frame_covariance, position_bound, reachable
+from floorloc.design.bounds import WEAK_PRIOR, frame_covariance, position_bound, position_box, reachable
 from floorloc.errors import FloorlocError
 from floorloc.robot import GRAVITY
 
 log = logging.getLogger(__name__)
 
 #: Poses the design bound averages over, and the grid of poses admissibility is checked on:
-#: positions every CHECK_STEP [m], CHECK_HEADINGS headings.
+#: positions every CHECK_STEP [m] (at most; the reachable rectangle's edges included), CHECK_HEADINGS headings.
 DESIGN_POSES = 400
 CHECK_STEP = 0.05
 CHECK_HEADINGS = 12
+#: The refinement of the check: from REFINE_STARTS distinct worst grid poses of each reaction (and of the
+#: REFINE_NODES worst-deflected nodes), a bounded local minimization over the pose.  Worst poses found beyond
+#: the grid's by more than REFINE_TOL of the robot's weight (of the deflection limit) join the check grid and
+#: the swaps are rerun, at most REFINE_ROUNDS times.
+REFINE_STARTS = 3
+REFINE_NODES = 3
+REFINE_TOL = 1e-3
+REFINE_ROUNDS = 3
+#: How far below the true least compression (above the greatest load) over the whole reachable region the
+#: reported one may be, as a fraction of the robot's weight: the refinement's promise, tested.
+REPORT_TOL = 0.01
 #: A violation [N] of compression or capacity counts this much [m per N] in the search's objective, so any
 #: violation outweighs any bound (bounds are ~1e-4 m).
 VIOLATION_WEIGHT = 1.0
@@ -73,14 +88,121 @@ def design_poses(extent, wheels: np.ndarray, n: int, rng: np.random.Generator) -
 
 
 def check_poses(extent, wheels: np.ndarray, step: float = CHECK_STEP, n_headings: int = CHECK_HEADINGS) -> np.ndarray:
-    """The reachable poses (Q, 3) of a grid: positions every ``step`` [m], ``n_headings`` headings."""
-    lx, ly = extent
-    xs = np.linspace(0, lx, int(round(lx / step)) + 1)
-    ys = np.linspace(0, ly, int(round(ly / step)) + 1)
+    """The check grid (Q, 3) [m, m, rad]: ``n_headings`` headings, and at each the rectangle of positions
+    where every wheel is on the floor (``bounds.position_box``) gridded at most ``step`` [m] apart, its
+    edges and corners included (a wheel on an edge, two on two edges)."""
     th = np.arange(n_headings) * (2 * np.pi / n_headings)
-    gx, gy, gt = np.meshgrid(xs, ys, th, indexing="ij")
-    p = np.column_stack([gx.ravel(), gy.ravel(), gt.ravel()])
-    return p[reachable(extent, wheels, p)]
+    out = []
+    for t, (x0, x1, y0, y1) in zip(th, position_box(extent, wheels, th)):
+        if x1 < x0 or y1 < y0:
+            continue
+        xs = np.linspace(x0, x1, int(np.ceil((x1 - x0) / step - 1e-9)) + 1)
+        ys = np.linspace(y0, y1, int(np.ceil((y1 - y0) / step - 1e-9)) + 1)
+        gx, gy = np.meshgrid(xs, ys, indexing="ij")
+        out.append(np.column_stack([gx.ravel(), gy.ravel(), np.full(gx.size, t)]))
+    if not out:
+        raise FloorlocError("design: the robot does not fit on the floor with all its wheels on it")
+    return np.concatenate(out)
+
+
+def check_pose_count(extent, wheels: np.ndarray, step: float = CHECK_STEP, n_headings: int = CHECK_HEADINGS) -> int:
+    """How many poses ``check_poses`` makes, counted without making them."""
+    th = np.arange(n_headings) * (2 * np.pi / n_headings)
+    box = position_box(extent, wheels, th)
+    ok = (box[:, 1] >= box[:, 0]) & (box[:, 3] >= box[:, 2])
+    nx = np.ceil((box[ok, 1] - box[ok, 0]) / step - 1e-9) + 1
+    ny = np.ceil((box[ok, 3] - box[ok, 2]) / step - 1e-9) + 1
+    return int((nx * ny).sum())
+
+
+def _to_box(extent, wheels, poses: np.ndarray) -> np.ndarray:
+    """Poses (P, 3) as (u, v, theta): u, v in [0, 1] across the heading's ``position_box``."""
+    box = position_box(extent, wheels, poses[:, 2])
+    dx, dy = box[:, 1] - box[:, 0], box[:, 3] - box[:, 2]
+    u = np.where(dx > 0, (poses[:, 0] - box[:, 0]) / np.where(dx > 0, dx, 1.0), 0.5)
+    v = np.where(dy > 0, (poses[:, 1] - box[:, 2]) / np.where(dy > 0, dy, 1.0), 0.5)
+    return np.column_stack([np.clip(u, 0, 1), np.clip(v, 0, 1), poses[:, 2]])
+
+
+def _from_box(extent, wheels, z: np.ndarray) -> np.ndarray:
+    """(u, v, theta) (P, 3) -> poses (P, 3), NaN where the heading leaves the robot no room."""
+    box = position_box(extent, wheels, z[:, 2])
+    ok = (box[:, 1] >= box[:, 0]) & (box[:, 3] >= box[:, 2])
+    x = box[:, 0] + z[:, 0] * (box[:, 1] - box[:, 0])
+    y = box[:, 2] + z[:, 1] * (box[:, 3] - box[:, 2])
+    return np.where(ok[:, None], np.column_stack([x, y, z[:, 2]]), np.nan)
+
+
+def refine_extremes(evaluate, extent, wheels, poses: np.ndarray, values: np.ndarray, tol: float):
+    """The least value of each column of ``evaluate`` over the whole reachable region (every wheel on the
+    floor, edges included), from the grid's and local minimizations around its worst poses.
+
+    evaluate: poses (P, 3) -> (P, n) values (NaN off the floor); poses (Q, 3), values (Q, n): the grid's;
+    tol: the values' absolute tolerance.  Each column is minimized from ``REFINE_STARTS`` distinct worst grid
+    poses by a bounded Nelder-Mead over (u, v, theta): the position across the heading's reachable rectangle
+    (``bounds.position_box``; u, v in [0, 1], so every wheel stays on the floor) and the heading within a
+    grid step either side.  -> (least (n,), the pose of each (n, 3)).
+    """
+    step = 2 * np.pi / CHECK_HEADINGS
+    n = values.shape[1]
+    best = np.empty(n)
+    at = np.empty((n, 3))
+    for j in range(n):
+        order = np.argsort(values[:, j], kind="stable")
+        best[j], at[j] = values[order[0], j], poses[order[0]]
+        starts: list[np.ndarray] = []
+        for q in order[: 50 * REFINE_STARTS]:
+            p = poses[q]
+            if all(
+                np.hypot(*(p[:2] - o[:2])) > 2 * CHECK_STEP or abs(np.angle(np.exp(1j * (p[2] - o[2])))) > 1.5 * step
+                for o in starts
+            ):
+                starts.append(p)
+            if len(starts) == REFINE_STARTS:
+                break
+
+        def f(z, j=j):
+            v = evaluate(_from_box(extent, wheels, z[None]))[0, j]
+            return v if np.isfinite(v) else np.inf
+
+        for p in starts:
+            z0 = _to_box(extent, wheels, p[None])[0]
+            box = position_box(extent, wheels, p[2:3])[0]
+            bounds = [(0.0, 1.0), (0.0, 1.0), (p[2] - step, p[2] + step)]
+            d = [min(0.5, CHECK_STEP / max(box[1] - box[0], 1e-12)), min(0.5, CHECK_STEP / max(box[3] - box[2], 1e-12))]
+            d.append(step / 2)
+            simplex = [z0]
+            for k in range(3):
+                z = z0.copy()
+                z[k] += d[k] if z0[k] + d[k] <= bounds[k][1] else -d[k]
+                simplex.append(z)
+            res = minimize(
+                f,
+                z0,
+                method="Nelder-Mead",
+                bounds=bounds,
+                options={"initial_simplex": np.array(simplex), "xatol": 1e-5, "fatol": tol, "maxfev": 400},
+            )
+            if res.fun < best[j]:
+                best[j], at[j] = float(res.fun), _from_box(extent, wheels, res.x[None])[0]
+    return best, at
+
+
+def _refine_deflection(w: np.ndarray, poses: np.ndarray, node_evaluate, extent, wheels, tol: float):
+    """The largest |w| [m] over the reachable region from the grid's w (n_nodes, Q) [m]: its REFINE_NODES
+    worst nodes refined over the pose (``refine_extremes``).  node_evaluate(nodes) -> evaluate(poses) of
+    those nodes' deflections (P, len(nodes)) [m].  -> (largest |w| [m], its pose (3,))."""
+    peak = np.abs(w).max(axis=1)
+    nodes = np.argsort(-peak, kind="stable")[:REFINE_NODES]
+    rows = w[nodes]  # (k, Q)
+    k = np.arange(nodes.size)
+    q = np.abs(rows).argmax(axis=1)
+    sign = np.sign(rows[k, q])
+    sign[sign == 0] = 1.0
+    ev = node_evaluate(nodes)
+    least, at = refine_extremes(lambda p: -sign * ev(p), extent, wheels, poses, -(sign[:, None] * rows).T, tol)
+    i = int(np.argmin(least))
+    return float(-least[i]), at[i]
 
 
 def grid_candidates(extent, spacing: float) -> np.ndarray:
@@ -239,12 +361,92 @@ class LayoutModel:
         self.grad = np.ascontiguousarray(np.transpose(jac, (1, 0, 2)).reshape(len(slots), -1))  # (n_slots, 3K)
         self.check_fields = np.ascontiguousarray(fld.pose_readings(check, robot.wheels, robot.loads).T)  # (n, Q)
         self.self_weight = g.T @ self_weight_load(model, cfg.plate.density)  # (n_slots,) unit fields [m or Pa]
-        self._field, self._robot = fld, robot
+        self._field, self._robot, self._plate = fld, robot, model
+        self.extent = cfg.extent
+        self.weight = robot.weight
         self.evaluations = 0
         self.deflection_limit = cfg.plate.max_deflection
         if self.deflection_limit is not None:  # every node's deflection, to check the limit anywhere on the mesh
             self.node_check, flex = node_deflections(model, robot, check)
             self.node_flex = flex[nodes]  # (n_slots, n_nodes): w at node n under a unit load at slot m's node
+
+    def add_check_poses(self, poses: np.ndarray) -> None:
+        """Check admissibility at poses (P, 3) too (worst poses the refinement found beyond the grid's)."""
+        self.check = np.concatenate([self.check, poses])
+        new = self._field.pose_readings(poses, self._robot.wheels, self._robot.loads).T
+        self.check_fields = np.ascontiguousarray(np.concatenate([self.check_fields, new], axis=1))
+        if self.deflection_limit is not None:
+            w, _ = node_deflections(self._plate, self._robot, poses)
+            self.node_check = np.concatenate([self.node_check, w], axis=1)
+
+    def layout_field(self, cells):
+        """The readings of the layout's own load cells as a field: (an ``InfluenceField`` of the sorted
+        ``cells``' readings per newton [N/N], their self-weight readings (n,) [N])."""
+        from floorloc.plate.influence import InfluenceField
+
+        cells = np.asarray(sorted(int(c) for c in cells), dtype=int)
+        m, s_inv = self._correction(cells)
+        mix = np.zeros((cells.size, len(self.slots)))
+        mix[np.arange(cells.size), cells] = 1.0
+        if m.size:
+            mix[:, m] -= self.A[np.ix_(m, cells)].T @ s_inv
+        mix *= self.scale[cells, None]
+        cols = np.unique(np.concatenate([cells, m]))
+        coeffs = np.ascontiguousarray(np.einsum("eks,ts->ekt", self._field.coeffs[:, :, cols], mix[:, cols]))
+        fld = InfluenceField(self._field.xs, self._field.ys, coeffs, tuple(f"slot{i}" for i in cells))
+        own = self.fields(cells, cells, self.self_weight[:, None])[:, 0]
+        return fld, own
+
+    def _node_evaluate(self, cells):
+        """nodes -> evaluate(poses (P, 3)) -> the layout's deflection w (P, len(nodes)) [m] at those mesh nodes."""
+        from floorloc.plate.influence import InfluenceField, element_coefficients
+
+        m, s_inv = self._correction(cells)
+
+        def at(nodes):
+            nodes = np.asarray(nodes, dtype=int)
+            rhs = np.zeros((self.mesh.n_dofs, nodes.size))
+            rhs[3 * nodes, np.arange(nodes.size)] = 1.0
+            g = np.zeros_like(rhs)
+            g[self._plate.free] = self._plate.factor.solve(np.ascontiguousarray(rhs[self._plate.free]))
+            coeffs = element_coefficients(self.mesh, g)
+            if m.size:
+                mix = s_inv.T @ self.node_flex[m][:, nodes]  # (|M|, k): each node's share of the changed springs
+                coeffs = coeffs - np.einsum("ekm,mn->ekn", self._field.coeffs[:, :, m], mix)
+            fld = InfluenceField(self.mesh.xs, self.mesh.ys, np.ascontiguousarray(coeffs), tuple(map(str, nodes)))
+            return lambda p: fld.pose_readings(p, self._robot.wheels, self._robot.loads)
+
+        return at
+
+    def extremes(self, cells) -> Extremes:
+        """The layout's least compression, greatest load and largest deflection over the whole reachable
+        region: the check grid's, refined by local minimizations over the pose (``refine_extremes``)."""
+        cells = np.asarray(sorted(int(c) for c in cells), dtype=int)
+        fld, own = self.layout_field(cells)
+        loads = self.fields(cells, cells, self.check_fields).T + own  # (Q, n) [N]
+        wheels, tol = self._robot.wheels, REFINE_TOL * self.weight
+
+        def ev(p):
+            return fld.pose_readings(p, wheels, self._robot.loads) + own
+
+        low, low_at = refine_extremes(ev, self.extent, wheels, self.check, loads, tol)
+        capped = np.flatnonzero(np.isfinite(self.capacity[cells]))
+        high, high_at = loads.max(axis=0), self.check[loads.argmax(axis=0)]
+        if capped.size:
+            h, h_at = refine_extremes(
+                lambda p: -ev(p)[:, capped], self.extent, wheels, self.check, -loads[:, capped], tol
+            )
+            high[capped], high_at[capped] = -h, h_at
+        out = Extremes(low, low_at, high, high_at, self.capacity[cells])
+        if self.deflection_limit is not None:
+            m, s_inv = self._correction(cells)
+            w = self.node_check
+            if m.size:
+                w = w - self.node_flex[m].T @ (s_inv @ self.check_fields[m])
+            out.deflection, out.deflection_at = _refine_deflection(
+                w, self.check, self._node_evaluate(cells), self.extent, wheels, REFINE_TOL * self.deflection_limit
+            )
+        return out
 
     def _correction(self, cells: np.ndarray):
         """(M, S^-1) of a layout of load-cell slots ``cells``: the springs changed from the base and the
@@ -438,6 +640,31 @@ def _objectives_adding(
 
 
 @dataclass
+class Extremes:
+    """A layout's figures over the whole reachable region, per load cell (sorted slot order): least load
+    low (n,) [N] (< 0: lift-off) at poses low_at (n, 3), greatest load high (n,) [N] at high_at (n, 3),
+    capacity (n,) [N] (inf: none); the largest |w| deflection [m] and its pose where there is a limit."""
+
+    low: np.ndarray
+    low_at: np.ndarray
+    high: np.ndarray
+    high_at: np.ndarray
+    capacity: np.ndarray
+    deflection: float | None = None
+    deflection_at: np.ndarray | None = None
+
+    @property
+    def spare(self) -> np.ndarray:
+        """Capacity minus the greatest load (n,) [N] (< 0: overload)."""
+        return self.capacity - self.high
+
+    @property
+    def violation(self) -> float:
+        """The sum of every negative margin [N]."""
+        return float(np.clip(-self.low, 0, None).sum() + np.clip(-self.spare, 0, None).sum())
+
+
+@dataclass
 class Design:
     """A search's answer: chosen slot indices, their design bound [m], their margins [N], the steps."""
 
@@ -451,6 +678,7 @@ class Design:
     seconds: float = 0.0
     deflection: float | None = None  # the largest |w| under the robot [m], where the config sets a limit
     deflection_excess: float = 0.0  # [m] beyond the limit
+    extremes: Extremes | None = None  # the figures over the whole reachable region, and where they occur
 
     @property
     def admissible(self) -> bool:
@@ -552,6 +780,14 @@ def search(problem: Problem) -> Design:
         steps = [f"from the best regular grid ({grid[0]}): bound {grid[1].bound * 1e3:.4f} mm"]
         chosen = swap_moves(model, problem.free, grid[1].chosen, kind, steps)
         runs.append(finish(model, chosen, kind, steps))
+    for _ in range(REFINE_ROUNDS):  # worst poses the grid lacks join it, and the swaps run again
+        extra = np.concatenate([_beyond_grid(model, d, kind) for d in runs])
+        if not len(extra):
+            break
+        model.add_check_poses(extra)
+        for i, d in enumerate(runs):
+            d.steps.append(f"{len(extra)} worst poses found between the check grid's added to it")
+            runs[i] = finish(model, swap_moves(model, problem.free, d.chosen, kind, d.steps), kind, d.steps)
     best = min(runs, key=lambda d: (not d.admissible, d.violation, d.deflection_excess, d.bound))
     best.steps = [line for d in runs for line in d.steps]
     best.evaluations, best.seconds = model.evaluations, time.perf_counter() - t0
@@ -559,13 +795,28 @@ def search(problem: Problem) -> Design:
 
 
 def finish(model: LayoutModel, chosen, kind: str, steps=(), seconds: float = 0.0) -> Design:
-    """The Design of the layout ``chosen``, with its bound and margins."""
-    _, b, v = evaluate(model, chosen, kind)
-    cells = layout_cells(model, chosen, kind)
-    low, spare = model.margins(cells)
-    d = Design(list(chosen), b, v, low, spare, list(steps), model.evaluations, seconds)
-    d.deflection, d.deflection_excess = model.max_deflection(cells), model.deflection_excess(cells)
+    """The Design of the layout ``chosen``: its bound, and its margins and deflection over the whole
+    reachable region (``LayoutModel.extremes``: the check grid's, refined)."""
+    _, b, _ = evaluate(model, chosen, kind)
+    ext = model.extremes(layout_cells(model, chosen, kind))
+    d = Design(list(chosen), b, ext.violation, ext.low, ext.spare, list(steps), model.evaluations, seconds)
+    d.extremes = ext
+    if ext.deflection is not None:
+        d.deflection, d.deflection_excess = ext.deflection, max(0.0, ext.deflection - model.deflection_limit)
     return d
+
+
+def _beyond_grid(model: LayoutModel, d: Design, kind: str) -> np.ndarray:
+    """The worst poses (P, 3) the refinement found for layout d beyond the check grid's figures (by more than
+    REFINE_TOL of the weight or of the deflection limit): the poses the grid lacks."""
+    cells = layout_cells(model, d.chosen, kind)
+    low, spare = model.margins(cells)
+    ext, tol = d.extremes, REFINE_TOL * model.weight
+    out = [ext.low_at[ext.low < low - tol], ext.high_at[ext.spare < spare - tol]]
+    grid_defl = model.max_deflection(cells)
+    if grid_defl is not None and ext.deflection > grid_defl + REFINE_TOL * model.deflection_limit:
+        out.append(ext.deflection_at[None])
+    return np.concatenate(out)
 
 
 def effective_independence(model: LayoutModel, free: list[int], n: int, kind: str) -> list[int]:
@@ -728,26 +979,34 @@ def regular_grids(problem: Problem, n: int) -> list[tuple[str, list[int]]]:
     return out
 
 
+#: best_of refines (``finish``) at most this many layouts, in the check grid's order, for an admissible one.
+BEST_OF_TRIES = 20
+
+
 def best_of(problem: Problem, layouts) -> tuple[str, Design] | None:
-    """The best (admissible first, then lowest bound) of (label, slot indices) layouts, as a Design."""
+    """The best (admissible over the whole reachable region first, then lowest bound) of (label, slot
+    indices) layouts, as a Design: the layouts ordered on the check grid, the first BEST_OF_TRIES refined."""
     scored = []
     for label, idx in layouts:
         o, b, v = evaluate(problem.model, idx, problem.kind)
         scored.append(((v > 0, o), label, idx))
     first = None
-    for _, label, idx in sorted(scored, key=lambda t: t[0]):
+    for _, label, idx in sorted(scored, key=lambda t: t[0])[:BEST_OF_TRIES]:
         d = finish(problem.model, idx, problem.kind)
         first = first or (label, d)
         if d.admissible:
             return label, d
-        if problem.model.deflection_limit is None:
-            break
     return first
 
 
-def direct_figures(cfg, poses: np.ndarray, check: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
-    """The design bound [m] and margins [N] (least compression, spare capacity per load cell) of cfg's own
-    layout from its own FEM and the filters' measurement model: no condensation, no update."""
+def direct_figures(cfg, poses: np.ndarray, check: np.ndarray, refine: bool = False):
+    """The design bound [m] and margins [N] (least compression, spare capacity per load cell, config order)
+    of cfg's own layout from its own FEM and the filters' measurement model: no condensation, no update.
+
+    poses (K, 3): the design poses; check (Q, 3): the poses the margins are taken over; refine: also
+    minimize over the whole reachable region from the check's worst poses (``refine_extremes``), and return
+    an ``Extremes`` (with the poses) in place of the two margins: (bound, Extremes).
+    """
     from floorloc.filters.models import FloorMeasurement
     from floorloc.floor import Floor
 
@@ -755,20 +1014,50 @@ def direct_figures(cfg, poses: np.ndarray, check: np.ndarray) -> tuple[float, np
     meas = FloorMeasurement(floor)
     bound = float(position_bound(frame_covariance(meas.jacobian(poses), meas.noise_std)).mean())
     cells = floor.load_cells
-    loads = floor.pose_readings(check)[:, cells]
     model = floor.model
     own = model.readings(model.solve(self_weight_load(model, cfg.plate.density)))[cells]
+    loads = floor.pose_readings(check)[:, cells] + own
     cap = np.array([np.inf if cfg.sensors[i].capacity is None else cfg.sensors[i].capacity for i in cells])
-    return bound, loads.min(axis=0) + own, cap - (loads.max(axis=0) + own)
+    if not refine:
+        return bound, loads.min(axis=0), cap - loads.max(axis=0)
+
+    def ev(p):
+        return floor.pose_readings(p)[:, cells] + own
+
+    tol = REFINE_TOL * floor.robot.weight
+    wheels = floor.robot.wheels
+    low, low_at = refine_extremes(ev, cfg.extent, wheels, check, loads, tol)
+    high, high_at = loads.max(axis=0), check[loads.argmax(axis=0)]
+    capped = np.flatnonzero(np.isfinite(cap))
+    if capped.size:
+        h, h_at = refine_extremes(lambda p: -ev(p)[:, capped], cfg.extent, wheels, check, -loads[:, capped], tol)
+        high[capped], high_at[capped] = -h, h_at
+    out = Extremes(low, low_at, high, high_at, cap)
+    if cfg.plate.max_deflection is not None:
+        out.deflection, out.deflection_at = direct_deflection(cfg, check, refine=True)
+    return bound, out
 
 
-def direct_deflection(cfg, check: np.ndarray) -> float:
-    """The largest |w| [m] the robot causes at any node of cfg's own mesh over the check poses (direct)."""
+def direct_deflection(cfg, check: np.ndarray, refine: bool = False):
+    """The largest |w| [m] the robot causes at any node of cfg's own mesh over the check poses (direct);
+    refine: over the whole reachable region, refined from the check's worst (``_refine_deflection``):
+    (largest |w| [m], its pose (3,))."""
     from floorloc.floor import Floor
+    from floorloc.plate.influence import InfluenceField, element_coefficients
 
     floor = Floor(cfg)
-    w, _ = node_deflections(floor.model, floor.robot, check)
-    return float(np.abs(w).max())
+    model = floor.model
+    w, _ = node_deflections(model, floor.robot, check)
+    if not refine:
+        return float(np.abs(w).max())
+
+    def at(nodes):
+        g = np.stack([model.solve(np.eye(1, model.mesh.n_dofs, 3 * int(n))[0]) for n in nodes], axis=1)
+        fld = InfluenceField(model.mesh.xs, model.mesh.ys, element_coefficients(model.mesh, g), tuple(map(str, nodes)))
+        return lambda p: fld.pose_readings(p, floor.robot.wheels, floor.robot.loads)
+
+    tol = REFINE_TOL * (cfg.plate.max_deflection or float(np.abs(w).max()))
+    return _refine_deflection(w, check, at, cfg.extent, floor.robot.wheels, tol)
 
 
 def layout_config(raw: dict, problem: Problem, chosen) -> dict:
