@@ -323,25 +323,54 @@ def bound_map_figure(cfg, bmap, path) -> Path:
     return _save(fig, path)
 
 
-def design_figure(cfg, chosen: np.ndarray, candidates: np.ndarray, others: dict, path) -> Path:
+def design_figure(
+    cfg, chosen: np.ndarray, candidates: np.ndarray, others: dict, path, figures: dict | None = None, title: str = ""
+) -> Path:
     """A designed layout: candidates (C, 2) [m] as dots, the chosen cells (N, 2) as triangles, and the
-    layouts compared with it (``others``: label -> (K, 2) positions) as hollow markers."""
-    fig = Figure(figsize=(7.2, 6.0))
+    layouts compared with it (``others``: label -> (K, 2) positions) as hollow markers.
+
+    figures: label ("chosen" or a key of others) -> (design bound [m], admissible): the bound is written in
+    the legend, and a layout that is not admissible is drawn dashed, crossed and marked so; title: what
+    was designed (the figure's title says what the bound is).
+    """
+    figures = figures or {}
+
+    def label(name: str) -> str:
+        if name not in figures:
+            return name
+        bound, ok = figures[name]
+        return f"{name}: {bound * 1e3:.4f} mm" + ("" if ok else ", NOT admissible")
+
+    def bad(name: str) -> bool:
+        return name in figures and not figures[name][1]
+
+    fig = Figure(figsize=(7.6, 6.0))
     ax = fig.subplots()
     lx, ly = cfg.extent
     ax.add_patch(Rectangle((0, 0), lx, ly, fill=False, color="0.3", lw=1))
     ax.plot(candidates[:, 0], candidates[:, 1], ".", ms=2, color="0.7", ls="", label="candidates")
-    for (label, pts), marker, c in zip(
+    for (name, pts), marker, c in zip(
         others.items(), ("o", "s", "D", "v"), ("0.3", "tab:blue", "tab:cyan", "tab:olive")
     ):
         pts = np.asarray(pts).reshape(-1, 2)
-        ax.plot(pts[:, 0], pts[:, 1], marker, ms=10, mfc="none", mec=c, ls="", label=label)
-    ax.plot(chosen[:, 0], chosen[:, 1], "^", ms=9, color="tab:red", ls="", label="chosen")
+        style = {"ls": "", "mfc": "none", "mec": c, "ms": 10}
+        if bad(name):
+            style["mew"] = 0.8
+            ax.plot(pts[:, 0], pts[:, 1], "x", ms=6, color=c, ls="")
+        ax.plot(pts[:, 0], pts[:, 1], marker, label=label(name), **style)
+    ax.plot(chosen[:, 0], chosen[:, 1], "^", ms=9, color="tab:red" if not bad("chosen") else "0.5", ls="",
+            label=label("chosen"))  # fmt: skip
     ax.set_aspect("equal")
     ax.set_xlim(-0.02 * lx, 1.02 * lx)
     ax.set_ylim(-0.02 * ly, 1.02 * ly)
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
+    head = f"{title}: " if title else ""
+    ax.set_title(
+        f"{head}layouts and their design bound (mean single-frame position bound)\n"
+        "admissible: every cell in compression and within capacity at every reachable pose; x: not admissible",
+        fontsize=8,
+    )
     _legend_beside(ax)
     fig.tight_layout()
     return _save(fig, path)

@@ -97,17 +97,65 @@ def map_command(config, robot, resolution, headings, plot, json_path):
     console.print(f"maps written to {plot}" + (f", grids to {json_path}" if json_path else ""))
 
 
-def _candidates(text: str, extent):
-    """--candidates grid:SPACING | FILE -> (points (C, 2) [m], the file read or None)."""
-    from floorloc.design.layout import grid_candidates, read_candidates
+def _candidates(text: str, cfg, kind: str, n_poses: int):
+    """--candidates grid:SPACING | FILE -> (points (C, 2) [m], the file read or None); refused with the
+    estimate, before the points are made, when the design model would not fit in memory."""
+    from floorloc.design.layout import check_design_size, grid_candidates, grid_shape, read_candidates
 
+    per_point = 2 if kind == "stress" else 1
     if text.startswith("grid:"):
         try:
             spacing = float(text.split(":", 1)[1])
         except ValueError:
             raise click.BadParameter(f"{text!r}: expected grid:SPACING in metres", param_hint="--candidates") from None
-        return grid_candidates(extent, spacing), None
-    return read_candidates(text, extent), text
+        nx, ny = grid_shape(cfg.extent, spacing)
+        lines = (spacing * np.arange(nx), spacing * np.arange(ny)) if nx + ny <= 1_000_000 else (nx, ny)
+        check_design_size(cfg, text, lines, per_point * nx * ny, n_poses)
+        return grid_candidates(cfg.extent, spacing), None
+    points = read_candidates(text, cfg.extent)
+    check_design_size(cfg, text, (np.unique(points[:, 0]), np.unique(points[:, 1])), per_point * len(points), n_poses)
+    return points, text
+
+
+def _verdict(ext, limit) -> tuple[bool, list[str]]:
+    """(admissible, notes) of a layout's ``design.layout.Extremes`` over the reachable region."""
+    low, spare = ext.low, ext.spare
+    ok = bool(np.min(low, initial=np.inf) > 0 and np.min(spare, initial=np.inf) >= 0)
+    notes = [f"least compression {np.min(low, initial=np.inf):.3g} N"] if low.size else []
+    if np.isfinite(ext.capacity).any():
+        notes.append(f"least spare capacity {np.min(spare):.3g} N")
+    if ext.deflection is not None:
+        ok = ok and ext.deflection <= limit
+        notes.append(f"deflection {ext.deflection * 1e3:.3g} mm, limit {limit * 1e3:.3g} mm")
+    return ok, notes
+
+
+def _why_not(ext, positions, limit, has_density: bool) -> str:
+    """What makes a layout inadmissible, where and at which pose, and what to change (one line)."""
+    fix = "more load cells, or cells nearer the edges" + ("" if has_density else ", or the plate's [plate] density")
+    if ext.low.size and ext.low.min() <= 0:
+        k = int(np.argmin(ext.low))
+        x, y, th = ext.low_at[k]
+        what = (
+            f"the cell at ({positions[k][0]:.3f}, {positions[k][1]:.3f}) lifts off ({ext.low[k]:.3g} N) with the "
+            f"robot at ({x:.3f}, {y:.3f}, {th:.3f} rad)"
+        )
+    elif ext.spare.size and ext.spare.min() < 0:
+        k = int(np.argmin(ext.spare))
+        x, y, th = ext.high_at[k]
+        what = (
+            f"the cell at ({positions[k][0]:.3f}, {positions[k][1]:.3f}) carries {ext.high[k]:.3g} N, over its "
+            f"capacity {ext.capacity[k]:.3g} N, with the robot at ({x:.3f}, {y:.3f}, {th:.3f} rad)"
+        )
+        fix = "cells of a higher capacity (--capacity), or more load cells"
+    else:
+        x, y, th = ext.deflection_at
+        what = (
+            f"the robot at ({x:.3f}, {y:.3f}, {th:.3f} rad) bends the plate {ext.deflection * 1e3:.3g} mm, over "
+            f"max_deflection {limit * 1e3:.3g} mm"
+        )
+        fix = "more load cells, or a stiffer plate"
+    return f"{what}; try {fix} (or --allow-inadmissible to write it anyway)"
 
 
 @cli.command("design")
@@ -142,34 +190,62 @@ def _candidates(text: str, extent):
 @click.option("--stiffness", type=POSITIVE, help="New load cells' stiffness [N/m] (default: the config's first).")
 @click.option("--noise-std", type=POSITIVE, help="New sensors' noise [N or Pa] (default: the config's first).")
 @click.option("--capacity", type=POSITIVE, help="New load cells' rated load [N] (default: the config's first).")
-def design_command(config, n, kind, candidates, keep, out, plot, seed, n_poses, stiffness, noise_std, capacity):
+@click.option(
+    "--allow-inadmissible",
+    is_flag=True,
+    help="Write the layout even when it is not admissible (a cell lifts off or is overloaded, or the plate bends "
+    "beyond max_deflection, at some reachable pose).",
+)
+def design_command(
+    config, n, kind, candidates, keep, out, plot, seed, n_poses, stiffness, noise_std, capacity, allow_inadmissible
+):
     """Choose N sensor positions on the floor in CONFIG that minimize the design bound (the mean single-frame
-    position bound over reachable poses), every load cell in compression and within its capacity."""
+    position bound over reachable poses), every load cell in compression and within its capacity at every
+    reachable pose (every wheel on the floor, edges included).  A layout that is not is not written (exit 1)
+    unless --allow-inadmissible."""
     import tomli_w
 
     from floorloc.config import parse_config, read_toml
     from floorloc.design import layout as lay
 
     cfg = load_config(config)
-    points, cand_file = _candidates(candidates, cfg.extent)
+    if cfg.robot is None:
+        raise FloorlocError(f"{config}: no [robot] section; the design bound needs a robot")
+    points, cand_file = _candidates(candidates, cfg, kind, n_poses)
     inputs = (config,) + ((cand_file,) if cand_file else ())
     check_output_file(out, "--out", inputs=inputs)
     check_output_file(plot, "--plot", inputs=inputs + (out,))
+    if kind == "load_cell" and not cfg.plate.density:
+        click.echo(
+            f"warning: {config}: [plate] has no density, so the plate's own weight (which holds the cells down) "
+            "is not counted in the admissibility check",
+            err=True,
+        )
     keep_ids = tuple(k for k in keep.split(",") if k)
     problem = lay.setup(cfg, n, kind, points, keep_ids, seed, n_poses, stiffness, noise_std, capacity)
     result = lay.search(problem)
     model = problem.model
+    limit = cfg.plate.max_deflection
+    ok, _ = _verdict(result.extremes, limit)
+    if not ok and not allow_inadmissible:
+        cells = lay.layout_cells(model, result.chosen, kind)
+        raise FloorlocError(
+            f"design: no admissible layout of {n} {kind} sensors found, nothing written: "
+            + _why_not(result.extremes, [model.slots[i].position for i in cells], limit, bool(cfg.plate.density))
+        )
     raw = read_toml(config)
     doc = lay.layout_config(raw, problem, result.chosen)
     parse_config(doc, source=f"{out} (designed)")  # what is written is a valid floor
     text = f"# floorloc design --sensors {n} --kind {kind} --candidates {candidates} --seed {seed}\n" + tomli_w.dumps(
         doc
     )
-    own_bound, own_low, own_spare = lay.direct_figures(cfg, model.poses, model.check)
-    limit = cfg.plate.max_deflection
-    own_defl = lay.direct_deflection(cfg, model.check) if limit is not None else None
+    own_bound, own = lay.direct_figures(cfg, model.poses, model.check, refine=True)
     grids = lay.best_of(problem, lay.regular_grids(problem, problem.n_choose)) if not keep_ids else None
     efi = lay.finish(model, lay.effective_independence(model, problem.free, n, kind), kind)
+    rows = [("chosen", result.bound, result.extremes), ("input's own layout", own_bound, own)]
+    if grids:
+        rows.append((f"best regular grid: {grids[0]}", grids[1].bound, grids[1].extremes))
+    rows.append(("effective independence (Kammer)", efi.bound, efi.extremes))
     if plot:
         from floorloc.plots import design_figure
 
@@ -178,31 +254,26 @@ def design_command(config, n, kind, candidates, keep, out, plot, seed, n_poses, 
             others["grid"] = [model.slots[i].position for i in grids[1].chosen]
         others["EfI"] = [model.slots[i].position for i in efi.chosen]
         chosen = np.array([model.slots[i].position for i in result.chosen])
-        design_figure(cfg, chosen, problem.candidates, others, plot)
+        figures = {k: (b, _verdict(e, limit)[0]) for k, (_, b, e) in zip(["chosen", *others], rows)}
+        design_figure(cfg, chosen, problem.candidates, others, plot, figures=figures, title=f"{n} {kind} sensors")
     write_text(out, text)
     console = Console()
     console.print(f"{cfg.name or config}: {n} {kind} sensors from {len(problem.free)} candidate slots, seed {seed}")
     for line in result.steps:
         console.print(f"  {line}")
     console.print(f"  {result.evaluations:,} layouts evaluated in {result.seconds:.1f} s")
-
-    def row(label, bound, low, spare, deflection=None):
-        ok = (np.min(low, initial=np.inf) > 0) and (np.min(spare, initial=np.inf) >= 0)
-        notes = [f"least compression {np.min(low, initial=np.inf):.3g} N"] if kind == "load_cell" else []
-        if deflection is not None:
-            ok = ok and deflection <= limit
-            notes.append(f"deflection {deflection * 1e3:.3g} mm, limit {limit * 1e3:.3g} mm")
-        verdict = "admissible" if ok else "NOT admissible"
+    for label, bound, ext in rows:
+        fit, notes = _verdict(ext, limit)
+        verdict = "admissible" if fit else "NOT admissible"
         console.print(f"design bound {bound * 1e3:8.4f} mm  {label} ({', '.join([verdict, *notes])})")
-
-    row("chosen", result.bound, result.compression, result.spare_capacity, result.deflection)
-    row("input's own layout", own_bound, own_low, own_spare, own_defl)
-    if grids:
-        g = grids[1]
-        row(f"best regular grid: {grids[0]}", g.bound, g.compression, g.spare_capacity, g.deflection)
-    elif not keep_ids:
+    if not grids and not keep_ids:
         console.print("no regular grid of this count on the candidates")
-    row("effective independence (Kammer)", efi.bound, efi.compression, efi.spare_capacity, efi.deflection)
+    console.print(
+        "margins over every reachable pose (every wheel on the floor, edges included), counting the plate's weight"
+        if cfg.plate.density
+        else "margins over every reachable pose (every wheel on the floor, edges included); the plate's weight "
+        "not counted (no [plate] density)"
+    )
     console.print(f"layout written to {out}" + (f", figure to {plot}" if plot else ""))
 
 

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import heapq
 import logging
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -133,6 +134,18 @@ def _from_box(extent, wheels, z: np.ndarray) -> np.ndarray:
     return np.where(ok[:, None], np.column_stack([x, y, z[:, 2]]), np.nan)
 
 
+def _box_pose(z, body, lx: float, ly: float) -> np.ndarray | None:
+    """``_from_box`` of one (u, v, theta), in scalars (the refinement's inner loop): a pose (1, 3) or None."""
+    u, v, th = z
+    c, s = math.cos(th), math.sin(th)
+    wx = [c * a - s * b for a, b in body]
+    wy = [s * a + c * b for a, b in body]
+    x0, x1, y0, y1 = -min(wx), lx - max(wx), -min(wy), ly - max(wy)
+    if x1 < x0 or y1 < y0:
+        return None
+    return np.array([[x0 + u * (x1 - x0), y0 + v * (y1 - y0), th]])
+
+
 def refine_extremes(evaluate, extent, wheels, poses: np.ndarray, values: np.ndarray, tol: float):
     """The least value of each column of ``evaluate`` over the whole reachable region (every wheel on the
     floor, edges included), from the grid's and local minimizations around its worst poses.
@@ -145,6 +158,8 @@ def refine_extremes(evaluate, extent, wheels, poses: np.ndarray, values: np.ndar
     """
     step = 2 * np.pi / CHECK_HEADINGS
     n = values.shape[1]
+    body = [(float(a), float(b)) for a, b in np.asarray(wheels, dtype=float)]
+    lx, ly = (float(v) for v in extent)
     best = np.empty(n)
     at = np.empty((n, 3))
     for j in range(n):
@@ -162,7 +177,10 @@ def refine_extremes(evaluate, extent, wheels, poses: np.ndarray, values: np.ndar
                 break
 
         def f(z, j=j):
-            v = evaluate(_from_box(extent, wheels, z[None]))[0, j]
+            pose = _box_pose(z, body, lx, ly)
+            if pose is None:
+                return np.inf
+            v = evaluate(pose)[0, j]
             return v if np.isfinite(v) else np.inf
 
         for p in starts:
@@ -181,7 +199,7 @@ def refine_extremes(evaluate, extent, wheels, poses: np.ndarray, values: np.ndar
                 z0,
                 method="Nelder-Mead",
                 bounds=bounds,
-                options={"initial_simplex": np.array(simplex), "xatol": 1e-5, "fatol": tol, "maxfev": 400},
+                options={"initial_simplex": np.array(simplex), "xatol": 1e-4, "fatol": tol, "maxfev": 300},
             )
             if res.fun < best[j]:
                 best[j], at[j] = float(res.fun), _from_box(extent, wheels, res.x[None])[0]
@@ -205,15 +223,68 @@ def _refine_deflection(w: np.ndarray, poses: np.ndarray, node_evaluate, extent, 
     return float(-least[i]), at[i]
 
 
-def grid_candidates(extent, spacing: float) -> np.ndarray:
-    """Candidate points (C, 2) [m] every ``spacing`` over the floor, edges included."""
+def grid_shape(extent, spacing: float) -> tuple[int, int]:
+    """(points along x, along y) of ``grid_candidates``, counted without making them."""
     lx, ly = extent
     if not spacing > 0 or spacing > min(lx, ly):
         raise FloorlocError(f"--candidates grid:{spacing:g}: the spacing must be > 0 and at most the floor's side")
-    xs = spacing * np.arange(int(np.floor(lx / spacing * (1 + 1e-9))) + 1)
-    ys = spacing * np.arange(int(np.floor(ly / spacing * (1 + 1e-9))) + 1)
-    gx, gy = np.meshgrid(xs, ys, indexing="xy")
+    return int(np.floor(lx / spacing * (1 + 1e-9))) + 1, int(np.floor(ly / spacing * (1 + 1e-9))) + 1
+
+
+def grid_candidates(extent, spacing: float) -> np.ndarray:
+    """Candidate points (C, 2) [m] every ``spacing`` over the floor, edges included."""
+    nx, ny = grid_shape(extent, spacing)
+    gx, gy = np.meshgrid(spacing * np.arange(nx), spacing * np.arange(ny), indexing="xy")
     return np.column_stack([gx.ravel(), gy.ravel()])
+
+
+def design_bytes(cfg, n_slots: int, mesh: tuple[int, int], n_poses: int, n_check: int) -> float:
+    """Estimated peak memory [B] of ``LayoutModel``: the base field's build with every slot a sensor
+    (``plate.mesh.field_build_bytes``), the dense functionals and solutions (n_dofs each), the slots'
+    flexibility A (n_slots^2), their pose gradients (K poses: the Jacobian and its copy, 3 K each) and
+    check fields (Q each, twice while the search scores them); and with a deflection limit every node's
+    flexibility (n_nodes^2) and check fields.  mesh: (nx, ny) elements."""
+    from floorloc.plate.mesh import field_build_bytes
+
+    nx, ny = mesh
+    dofs = 3.0 * (nx + 1) * (ny + 1)
+    need = field_build_bytes(nx, ny, n_slots) + 8.0 * n_slots * (2 * dofs + n_slots + 6.0 * n_poses + 2.0 * n_check)
+    if cfg.plate.max_deflection is not None:
+        nodes = dofs / 3
+        need += 8.0 * nodes * (nodes + 2.0 * n_check)
+    return need
+
+
+def check_design_size(cfg, candidates: str, lines: tuple, n_slots: int, n_poses: int) -> None:
+    """FloorlocError, before anything large is made, when the design model would not fit in memory: one line
+    with the estimate (``design_bytes``) and what this machine has, naming the option to change.
+
+    candidates: the --candidates text; lines: the candidates' distinct x and y values (arrays) or their
+    counts (a grid: spread over the floor); n_slots: candidate slots (two per point for stress gauges).
+    """
+    from floorloc import memory
+    from floorloc.plate.mesh import mesh_shape
+
+    plate = cfg.plate
+    if all(np.ndim(v) == 1 for v in lines):
+        xs, ys = (np.asarray(v, dtype=float) for v in lines)
+        k = max(xs.size, ys.size)
+        pts = np.column_stack([np.resize(xs, k), np.resize(ys, k)])
+        mesh = mesh_shape(plate.size, plate.element_size, np.concatenate([cfg.mesh_points.reshape(-1, 2), pts]))
+    else:  # far too many to list: the candidate lines plus the elements between them, at least
+        mesh = tuple(int(n) + int(np.ceil(side / plate.element_size)) for n, side in zip(lines, plate.size))
+    n_check = check_pose_count(cfg.extent, np.array(cfg.robot.wheels))
+    need = design_bytes(cfg, n_slots, mesh, n_poses, n_check)
+    avail = memory.exceeds_memory(need)
+    if avail is None:
+        return
+    if memory.exceeds_memory(design_bytes(cfg, n_slots, mesh, 10, n_check)) is None:
+        where = f"--poses {n_poses:,}: {n_poses:,} design poses x {n_slots:,} candidate slots"
+    else:
+        where = f"--candidates {candidates}: {n_slots:,} candidate slots on a {mesh[0]:,} x {mesh[1]:,} element mesh"
+    raise FloorlocError(
+        f"{where} need about {memory.format_bytes(need)}; {memory.machine_has(need, avail)} (fewer candidates or poses)"
+    )
 
 
 def read_candidates(path: str | Path, extent) -> np.ndarray:
@@ -531,6 +602,8 @@ class LayoutModel:
         measured = np.asarray(measured, dtype=int)
         cells = np.asarray(cells, dtype=int)
         cand = np.asarray(cand, dtype=int)
+        if not cand.size:  # every candidate already chosen
+            return np.empty(0)
         m, s_inv = self._correction(cells)
 
         def rest(idx, cols):  # the layout's unit fields of slots idx
@@ -990,13 +1063,22 @@ def best_of(problem: Problem, layouts) -> tuple[str, Design] | None:
     for label, idx in layouts:
         o, b, v = evaluate(problem.model, idx, problem.kind)
         scored.append(((v > 0, o), label, idx))
-    first = None
-    for _, label, idx in sorted(scored, key=lambda t: t[0])[:BEST_OF_TRIES]:
-        d = finish(problem.model, idx, problem.kind)
-        first = first or (label, d)
+    model = problem.model
+    ranked = sorted(scored, key=lambda t: t[0])
+    tries = 0
+    for (violated, _), label, idx in ranked:  # admissible on the check grid first; refined, the first that holds
+        if violated or model.deflection_excess(layout_cells(model, idx, problem.kind)) > 0:
+            continue
+        d = finish(model, idx, problem.kind)
         if d.admissible:
             return label, d
-    return first
+        tries += 1
+        if tries == BEST_OF_TRIES:
+            break
+    if not ranked:
+        return None
+    _, label, idx = ranked[0]
+    return label, finish(model, idx, problem.kind)
 
 
 def direct_figures(cfg, poses: np.ndarray, check: np.ndarray, refine: bool = False):
