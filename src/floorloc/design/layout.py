@@ -278,10 +278,17 @@ def check_design_size(cfg, candidates: str, lines: tuple, n_slots: int, n_poses:
     avail = memory.exceeds_memory(need)
     if avail is None:
         return
+
+    def count(k: float) -> str:
+        return f"{int(k):,}" if k < 1e9 else f"{k:.2g}"
+
     if memory.exceeds_memory(design_bytes(cfg, n_slots, mesh, 10, n_check)) is None:
-        where = f"--poses {n_poses:,}: {n_poses:,} design poses x {n_slots:,} candidate slots"
+        where = f"--poses {n_poses:,}: {n_poses:,} design poses x {count(n_slots)} candidate slots"
     else:
-        where = f"--candidates {candidates}: {n_slots:,} candidate slots on a {mesh[0]:,} x {mesh[1]:,} element mesh"
+        where = (
+            f"--candidates {candidates}: {count(n_slots)} candidate slots on a {count(mesh[0])} x "
+            f"{count(mesh[1])} element mesh"
+        )
     raise FloorlocError(
         f"{where} need about {memory.format_bytes(need)}; {memory.machine_has(need, avail)} (fewer candidates or poses)"
     )
