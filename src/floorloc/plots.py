@@ -344,7 +344,7 @@ def design_figure(
     def bad(name: str) -> bool:
         return name in figures and not figures[name][1]
 
-    fig = Figure(figsize=(7.6, 6.0))
+    fig = Figure(figsize=(9.6, 6.0), layout="constrained")
     ax = fig.subplots()
     lx, ly = cfg.extent
     ax.add_patch(Rectangle((0, 0), lx, ly, fill=False, color="0.3", lw=1))
@@ -372,7 +372,6 @@ def design_figure(
         fontsize=8,
     )
     _legend_beside(ax)
-    fig.tight_layout()
     return _save(fig, path)
 
 
