@@ -149,16 +149,105 @@ def _save(fig: Figure, path) -> Path:
     return Path(path)
 
 
+#: One line style and marker per method and kind of line, the same in the trajectory and error figures: a
+#: converged filter's estimate lies on the truth within a pixel at the floor's scale, so colour alone cannot
+#: tell the lines apart.
+STYLES = {
+    "truth": ("-", ""),
+    "pf": ("-", "o"),
+    "pf-paper": ("--", "s"),
+    "ekf": ("-.", "^"),
+    "dead-reckoning": (":", "v"),
+    "cop": ((0, (5, 1.5, 1, 1.5, 1, 1.5)), "D"),
+    "estimate": ("--", "o"),
+    "bound": ("--", ""),
+}
+_SPARE_STYLES = (((0, (3, 1, 1, 1)), "P"), ((0, (1, 1)), "*"), ((0, (8, 2)), "h"), ((0, (4, 1, 4, 3)), "X"))
+
+
+def style(name: str) -> tuple:
+    """(line style, marker) of a method or line kind in every figure, looked up like ``colour``."""
+    if name in STYLES:
+        return STYLES[name]
+    head = name.split(maxsplit=1)[0] if name.strip() else name
+    if head in STYLES:
+        return STYLES[head]
+    return _SPARE_STYLES[zlib.crc32(name.encode()) % len(_SPARE_STYLES)]
+
+
+_SMALLEST_WINDOW = 1e-4  # m: a zoom's least half-width, where a collapsed cloud is one point
+_INSET_BELOW = 0.1  # a plate panel gets an inset when its cloud and truth span less than this fraction of it
+
+
+def _cloud_window(p_xy, est_xy, origin, largest: float) -> float:
+    """The half-width [m] of a square zoom around ``origin`` (2,) [m] holding 99 % of the particles p_xy (N, 2)
+    [m] (or None) and the estimate est_xy (2,) [m] (or None), with a margin: the cloud fills the window rather
+    than hiding under the estimate's marker.  At most ``largest`` [m] (a wide cloud shows its middle), unless
+    the estimate or the cloud's median lies farther: those are always in view.  At least 0.1 mm."""
+    reach, centres = [], []
+    if p_xy is not None and len(p_xy):
+        reach.append(float(np.quantile(np.abs(p_xy - origin).max(axis=1), 0.99)))
+        centres.append(float(np.abs(np.median(p_xy, axis=0) - origin).max()))
+    if est_xy is not None:
+        centres.append(float(np.abs(est_xy - origin).max()))
+    half = min(1.3 * max(reach + centres, default=0.0), largest)
+    return max(half, 1.15 * max(centres, default=0.0), _SMALLEST_WINDOW)
+
+
+def _free_spot(ax, cfg, avoid) -> tuple[float, float]:
+    """The lower-left corner (axes fraction) of a square inset of side ``_INSET`` in a plate panel that
+    covers the fewest load cells and points of ``avoid`` (each (2,) [m]), and of those the one farthest from
+    the first of them (the truth)."""
+    (x_lo, x_hi), (y_lo, y_hi) = ax.get_xlim(), ax.get_ylim()
+    pts = np.array([s.position for s in cfg.sensors] + [np.asarray(a, dtype=float) for a in avoid])
+    frac = (pts - [x_lo, y_lo]) / [x_hi - x_lo, y_hi - y_lo]
+    weight = np.r_[np.ones(len(cfg.sensors)), np.full(len(avoid), 10.0)]  # the cloud's place above all
+    best = None
+    for x0 in np.arange(0.02, 0.99 - _INSET, 0.02):
+        for y0 in np.arange(0.02, 0.99 - _INSET, 0.02):
+            inside = np.all((frac > [x0 - 0.025, y0 - 0.025]) & (frac < [x0 + _INSET + 0.025, y0 + _INSET + 0.025]), 1)
+            key = (float(weight[inside].sum()), -float(np.hypot(*(frac[len(cfg.sensors)] - (x0, y0) - _INSET / 2))))
+            if best is None or key < best[0]:
+                best = (key, (float(x0), float(y0)))
+    return best[1]
+
+
+_INSET = 0.3  # side of a plate panel's zoomed inset, as a fraction of the panel
+
+
+def _zoomed_cloud(ax, p, est_xy, pose, half: float, c_method: str, fontsize: float = 8, marker: float = 9) -> None:
+    """Particles p (N, D) [m] (or None), the estimate est_xy (2,) [m] (or None) and the true pose (3,)
+    [m, m, rad] in a square of +-half [m] around the truth, drawn in mm from it."""
+    o = np.asarray(pose[:2], dtype=float)
+    if p is not None:
+        q = (np.asarray(p)[:, :2] - o) * 1e3
+        ax.plot(q[:, 0], q[:, 1], "o", ms=2.5, color=c_method, alpha=0.3, mew=0, zorder=6, gid="particles")
+    ax.quiver(0, 0, np.cos(pose[2]), np.sin(pose[2]), color=colour("truth"), scale=6, width=0.012, zorder=6.5)
+    if est_xy is not None:
+        e = (np.asarray(est_xy) - o) * 1e3
+        ax.plot(e[0], e[1], "X", ms=marker, mfc="none", mec="black", mew=1.0, zorder=7, gid="estimate")
+    w = half * 1e3
+    ax.set_xlim(-w, w)
+    ax.set_ylim(-w, w)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x − x_true [mm]", fontsize=fontsize)
+    ax.set_ylabel("y − y_true [mm]", fontsize=fontsize)
+    ax.tick_params(labelsize=fontsize - 2)
+
+
 def particle_clouds_figure(cfg, t, truth, rows: dict, path) -> Path:
     """The paper's Fig. 4: particles and estimate at several iterations, one row per filter.
 
     t (T,) [s]; truth (T, 3) [m, m, rad]; rows: label -> (snapshots {frame: (N, D)}, estimates (T, 3),
     zoom [m] or None), snapshots as ``localization.localize`` keeps them: the key -1
     (``localization.START``) is the start cloud, drawn before frame 0's update, and is the first panel.
-    With a zoom the panel shows +-zoom around the truth instead of the whole plate.
+    Without a zoom a panel shows the whole plate [m], and where the cloud has shrunk to a speck an inset
+    shows it around the truth [mm].  With a zoom a panel shows a square around the truth [mm] just large
+    enough for 99 % of the cloud and the estimate, at most +-zoom: a converged cloud is a fraction of a
+    millimetre across, and a fixed window would show only the estimate's marker.
     """
     frames = sorted({k for snaps, _, _ in rows.values() for k in snaps})
-    fig = Figure(figsize=(3.0 * len(frames), 3.3 * len(rows) + 0.5), layout="constrained")
+    fig = Figure(figsize=(3.2 * len(frames), 3.6 * len(rows) + 0.5), layout="constrained")
     axes = fig.subplots(len(rows), len(frames), squeeze=False)
     for r, (label, (snaps, est, zoom)) in enumerate(rows.items()):
         c_method = colour(label)
@@ -166,75 +255,147 @@ def particle_clouds_figure(cfg, t, truth, rows: dict, path) -> Path:
             ax = axes[r, c]
             start = k < 0  # the start cloud: before any update, no estimate yet
             i = 0 if start else k
+            p = snaps.get(k)
+            est_xy = None if start else est[k, :2]
             if start:
-                n = len(snaps[k]) if k in snaps else 0
+                n = len(p) if p is not None else 0
                 head = f"{label}: start\n(before iteration 0, {n} particles shown)"
             else:
-                distinct = len(np.unique(snaps[k][:, :3], axis=0)) if k in snaps else 0
+                distinct = len(np.unique(p[:, :3], axis=0)) if p is not None else 0
                 head = f"{label}: iteration {k}\n(t = {t[k]:.2f} s, {distinct} distinct shown)"
-            _plate_axes(ax, cfg, head)
-            if k in snaps:
-                p = snaps[k]
-                # Above the estimate's cross: a converged cloud is smaller than the cross.
-                ax.plot(p[:, 0], p[:, 1], "o", ms=2.5, color=c_method, alpha=0.3, mew=0, zorder=6)
-            ax.quiver(
-                truth[i, 0],
-                truth[i, 1],
-                np.cos(truth[i, 2]),
-                np.sin(truth[i, 2]),
-                color=colour("truth"),
-                scale=12 if zoom is None else 6,
-                width=0.01,
-                zorder=4,
-            )
-            if not start:
-                ax.plot(est[k, 0], est[k, 1], "X", ms=9, mfc=c_method, mec="black", mew=0.8, zorder=5)
             if zoom is not None:
-                ax.set_xlim(truth[i, 0] - zoom, truth[i, 0] + zoom)
-                ax.set_ylim(truth[i, 1] - zoom, truth[i, 1] + zoom)
-                ax.tick_params(labelsize=6)
+                half = _cloud_window(None if p is None else p[:, :2], est_xy, truth[i, :2], zoom)
+                ax.set_title(f"{head[:-1]}, ±{half * 1e3:.2g} mm)", fontsize=9)
+                _zoomed_cloud(ax, p, est_xy, truth[i], half, c_method)
+                continue
+            _plate_axes(ax, cfg, head)
+            ax.set_xlabel("x [m]", fontsize=8)
+            ax.set_ylabel("y [m]", fontsize=8)
+            ax.tick_params(labelsize=7)
+            if p is not None:
+                ax.plot(p[:, 0], p[:, 1], "o", ms=2.5, color=c_method, alpha=0.3, mew=0, zorder=6, gid="particles")
+            heading = np.cos(truth[i, 2]), np.sin(truth[i, 2])
+            ax.quiver(*truth[i, :2], *heading, color=colour("truth"), scale=12, width=0.01, zorder=6.5)
+            if est_xy is not None:
+                ax.plot(*est_xy, "X", ms=9, mfc="none", mec="black", mew=1.0, zorder=7, gid="estimate")
+            if cfg is None or start or p is None:
+                continue
+            half = _cloud_window(p[:, :2], est_xy, truth[i, :2], np.inf)
+            if 2 * half < _INSET_BELOW * min(cfg.extent):  # a speck at the plate's scale: zoom on it beside
+                tip = truth[i, :2] + np.array(heading) * 0.1 * max(cfg.extent)
+                inset = ax.inset_axes([*_free_spot(ax, cfg, [truth[i, :2], tip, est_xy]), _INSET, _INSET])
+                _zoomed_cloud(inset, p, est_xy, truth[i], half, c_method, marker=6)
+                inset.set(xlabel="", ylabel="", xticks=[], yticks=[])
+                inset.set_title(f"zoom: ±{half * 1e3:.2g} mm", fontsize=6, pad=2)
     handles = [Line2D([], [], color=colour("truth"), marker=">", lw=1.5, label="truth (pose, heading)")]
     handles.append(Line2D([], [], ls="", marker="^", mfc="white", mec="black", label="load cell"))
     for label in rows:
         method = label.split(" (", 1)[0]
         dots = Line2D([], [], ls="", marker="o", color=colour(label), alpha=0.6, label=f"{method} particles")
         handles.append(dots)
-        handles.append(
-            Line2D([], [], ls="", marker="X", ms=9, mfc=colour(label), mec="black", label=f"{method} estimate")
-        )
+    handles.append(Line2D([], [], ls="", marker="X", ms=9, mfc="none", mec="black", label="estimate"))
     fig.legend(handles=handles, loc="outside lower center", ncol=len(handles), fontsize=8, frameon=False)
     fig.suptitle("Particle clouds from the start over the iterations (the paper's Fig. 4)")
     return _save(fig, path)
 
 
-def trajectory_figure(cfg, truth, estimates: dict, path) -> Path:
-    """The paper's Fig. 5: true against estimated trajectory; estimates: method -> (T, 3)."""
-    fig = Figure(figsize=(7.8, 6.0))
-    ax = fig.subplots()
+def trajectory_figure(cfg, truth, estimates: dict, path, t=None) -> Path:
+    """The paper's Figs. 5 and 8: true against estimated trajectory, and beside it each estimate's position
+    error over time [mm, log scale]: at the floor's scale a converged estimate lies on the truth.
+
+    truth (T, 3) [m, m, rad]; estimates: method -> (T, 3) [m, m, rad], pose by pose with the truth; t (T,) [s]
+    the poses' times (None: the error's axis counts poses).  The view fits the tracks, not the floor (its
+    outline and cells are drawn where they fall): a bench robot's loop on a 60 cm board fills the figure.
+    """
+    truth = np.asarray(truth, dtype=float)
+    xy = np.vstack([truth[:, :2], *(np.asarray(e, dtype=float)[:, :2] for e in estimates.values())])
+    xy = xy[np.isfinite(xy).all(axis=1)]
+    lo, hi = (xy.min(axis=0), xy.max(axis=0)) if len(xy) else (np.zeros(2), np.ones(2))
+    pad = 0.06 * max(float((hi - lo).max()), 0.01)
+    lo, hi = lo - pad, hi + pad
+    aspect = float(np.clip((hi[0] - lo[0]) / (hi[1] - lo[1]), 0.6, 2.2))
+    height = 4.8
+    fig = Figure(figsize=(height * aspect + 3.4, height + 0.8), layout="constrained")
+    grid = fig.add_gridspec(2, 2, width_ratios=[height * aspect, 3.0], height_ratios=[0.8, 1.2])
+    ax = fig.add_subplot(grid[:, 0])
+    keys, errs = fig.add_subplot(grid[0, 1]), fig.add_subplot(grid[1, 1])
     _plate_axes(ax, cfg, "True and estimated trajectory (the paper's Figs. 5 and 8)")
-    ax.plot(truth[:, 0], truth[:, 1], "-", color=colour("truth"), lw=2.5, label="truth")
-    for name, est in estimates.items():
-        ax.plot(est[:, 0], est[:, 1], "-", color=colour(name), lw=1, label=name)
-    _legend_beside(ax)
+    ax.plot(truth[:, 0], truth[:, 1], "-", color=colour("truth"), lw=3.5, alpha=0.3, label="truth", zorder=2)
+    ax.plot(truth[0, 0], truth[0, 1], "o", ms=7, mfc="white", mec=colour("truth"), label="start", zorder=9)
+    n = len(truth)
+    every = max(n // 12, 1)
+    tt = np.arange(n) if t is None else np.asarray(t, dtype=float)
+    for k, (name, est) in enumerate(estimates.items()):
+        est = np.asarray(est, dtype=float)
+        ls, marker = style(name)
+        kw = {"color": colour(name), "ls": ls}
+        # Markers a fraction of a step apart per method, so that no two methods' markers stack.
+        at = (k * every // max(len(estimates), 1), every)
+        ax.plot(est[:, 0], est[:, 1], marker=marker, markevery=at, ms=5, mfc="none", lw=1.1, label=name, **kw)
+        error = np.hypot(est[:, 0] - truth[:, 0], est[:, 1] - truth[:, 1])
+        errs.semilogy(tt, np.maximum(error, 1e-6) * 1e3, lw=0.9, label=f"{name} error", **kw)
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_aspect("equal")  # the figure's size is cut to the tracks' aspect: the box fills its place
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
-    fig.tight_layout()
+    handles, labels = ax.get_legend_handles_labels()
+    cells = np.array([s.position for s in cfg.sensors]).reshape(-1, 2) if cfg is not None else np.zeros((0, 2))
+    if np.any(np.all((cells > lo) & (cells < hi), axis=1)):  # a key only for what the view shows
+        handles.append(Line2D([], [], ls="", marker="^", mfc="white", mec="black"))
+        labels.append("load cell")
+    keys.axis("off")
+    keys.legend(handles, labels, loc="upper left", fontsize=8, frameon=False)
+    errs.set_title("position error (log scale)", fontsize=9)
+    errs.set_xlabel("pose" if t is None else "t [s]", fontsize=8)
+    errs.set_ylabel("position error [mm]", fontsize=8)
+    errs.tick_params(labelsize=7)
+    errs.grid(True, which="both", alpha=0.3)
+    _trim_to_box(fig, ax)
     return _save(fig, path)
 
 
-def error_figure(t, errors: dict, path, bound=None) -> Path:
-    """The paper's Fig. 6: position error over time per method [m -> mm, log scale]; bound (T,) the PCRB."""
-    fig = Figure(figsize=(8.6, 4.2))
-    ax = fig.subplots()
+def _trim_to_box(fig: Figure, ax, rounds: int = 2) -> None:
+    """Cut the figure's slack around ``ax``, an equal-aspect axes whose box the layout shrank to fit its limits
+    inside its place: the figure loses the difference, so that the box fills its place and no band is blank."""
+    for _ in range(rounds):
+        fig.draw_without_rendering()  # lays out (constrained) and applies the aspect
+        place, box = ax.get_position(original=True), ax.get_position()
+        w, h = fig.get_size_inches()
+        cut = np.array([(place.width - box.width) * w, (place.height - box.height) * h])
+        if (cut < 0.02).all():
+            return
+        fig.set_size_inches(w - max(cut[0], 0.0), h - max(cut[1], 0.0))
+
+
+def error_figure(t, errors: dict, path, bound=None, headings: dict | None = None) -> Path:
+    """The paper's Figs. 6 and 9: position error over time per method [m -> mm, log scale]; bound (T,) [m] the
+    PCRB's position bound; headings: method -> (T,) heading error [rad], drawn below as its magnitude
+    [degrees, log scale]: the weak part of a small robot, which loads its cells almost alike at any heading.
+
+    t (T,) [s]; errors: method -> (T,) position error [m].
+    """
+    rows = 2 if headings else 1
+    fig = Figure(figsize=(8.6, 4.2 if rows == 1 else 6.8))
+    axes = fig.subplots(rows, 1, sharex=True, squeeze=False)[:, 0]
+    ax = axes[0]
     for name, err in errors.items():
-        ax.semilogy(t, np.maximum(err, 1e-6) * 1e3, color=colour(name), lw=1, label=name)
+        ax.semilogy(t, np.maximum(err, 1e-6) * 1e3, color=colour(name), ls=style(name)[0], lw=1, label=name)
     if bound is not None:
         ax.semilogy(t, bound * 1e3, "--", color=colour("bound"), lw=1.2, label="PCRB (position)")
-    ax.set_xlabel("t [s]")
     ax.set_ylabel("position error [mm]")
     ax.set_title("Position error over time (the paper's Figs. 6 and 9)")
     ax.grid(True, which="both", alpha=0.3)
     _legend_beside(ax)
+    if headings:
+        hx = axes[1]
+        for name, err in headings.items():
+            degrees = np.maximum(np.abs(np.rad2deg(err)), 1e-3)
+            hx.semilogy(t, degrees, color=colour(name), ls=style(name)[0], lw=1, label=f"{name} heading")
+        hx.set_ylabel("heading error [°]")
+        hx.set_title("Heading error over time (its magnitude)", fontsize=10)
+        hx.grid(True, which="both", alpha=0.3)
+    axes[-1].set_xlabel("t [s]")
     fig.tight_layout()
     return _save(fig, path)
 

@@ -191,9 +191,14 @@ def _evaluation_plots(t_gt, gt, t_est, est, offset, max_dt, plot_dir: Path, cfg)
 
     i_ref, i_est = ev.associate(t_gt, t_est, max_dt=max_dt, offset=offset)
     plot_dir.mkdir(parents=True, exist_ok=True)
-    plots.trajectory_figure(cfg, gt[i_ref], {"estimate": est[i_est]}, plot_dir / "trajectory.png")
+    t = t_gt[i_ref] - t_gt[i_ref][0]  # from the first matched pose: a recording's t may be Unix time
+    ref, found = gt[i_ref], est[i_est]
+    plots.trajectory_figure(cfg, ref, {"estimate": found}, plot_dir / "trajectory.png", t=t)
     plots.error_figure(
-        t_gt[i_ref] - t_gt[i_ref][0], {"estimate": ev.position_errors(gt[i_ref], est[i_est])}, plot_dir / "errors.png"
+        t,
+        {"estimate": ev.position_errors(ref, found)},
+        plot_dir / "errors.png",
+        headings={"estimate": ev.heading_errors(ref, found)},
     )
 
 

@@ -136,6 +136,7 @@ def demo(ctx, config, config_option, trajectory, duration, seed, out, scenario):
     localize with every method, compare, and draw Figs. 3-6 into OUT.  Nothing is written if anything fails.
 
     --scenario multi: several robots on one floor, tracked and weighed; draws multi.png."""
+    from floorloc import evaluation as ev
     from floorloc import plots
     from floorloc.cli.floor import write_stress_plot
     from floorloc.demo import check_methods, compare_methods, demo_run
@@ -194,7 +195,7 @@ def demo(ctx, config, config_option, trajectory, duration, seed, out, scenario):
         run.truth,
         {
             "pf-paper": (results["pf-paper"].snapshots, results["pf-paper"].poses, None),
-            "pf (zoom +-2 cm)": (results["pf"].snapshots, results["pf"].poses, 0.02),
+            "pf (zoomed on the truth)": (results["pf"].snapshots, results["pf"].poses, 0.02),
         },
         figures["particles.png"],
     )
@@ -204,8 +205,10 @@ def demo(ctx, config, config_option, trajectory, duration, seed, out, scenario):
         {m: r.poses for m, r in results.items() if m != "dead-reckoning"}
         | {"dead-reckoning": results["dead-reckoning"].poses},
         figures["trajectory.png"],
+        t=run.t,
     )
-    plots.error_figure(run.t, found.errors, figures["errors.png"], bound=found.bound)
+    headings = {m: ev.heading_errors(run.truth, r.poses) for m, r in results.items()}
+    plots.error_figure(run.t, found.errors, figures["errors.png"], bound=found.bound, headings=headings)
     files = {name: buf.getvalue() for name, buf in figures.items()}
     files |= {f"run/{name}": text for name, text in run_files(run, out / "run").items()}
     write_tree(out, files)
