@@ -313,12 +313,20 @@ def trajectory_figure(cfg, truth, estimates: dict, path, t=None) -> Path:
     lo, hi = (xy.min(axis=0), xy.max(axis=0)) if len(xy) else (np.zeros(2), np.ones(2))
     pad = 0.06 * max(float((hi - lo).max()), 0.01)
     lo, hi = lo - pad, hi + pad
-    aspect = float(np.clip((hi[0] - lo[0]) / (hi[1] - lo[1]), 0.6, 2.2))
-    height = 4.8
-    fig = Figure(figsize=(height * aspect + 3.4, height + 0.8), layout="constrained")
-    grid = fig.add_gridspec(2, 2, width_ratios=[height * aspect, 3.0], height_ratios=[0.8, 1.2])
-    ax = fig.add_subplot(grid[:, 0])
-    keys, errs = fig.add_subplot(grid[0, 1]), fig.add_subplot(grid[1, 1])
+    # The plate's box is cut to the view's aspect (kept within 1:2 and 5:2 by widening the view's short side),
+    # every margin a fixed size in inches: the box is the view, with no blank band, and no layout pass to run.
+    span = hi - lo
+    aspect = float(np.clip(span[0] / span[1], 0.5, 2.5))
+    grow = np.array([span[1] * aspect - span[0], span[0] / aspect - span[1]]).clip(min=0.0)
+    lo, hi = lo - grow / 2, hi + grow / 2
+    w_plate, h_plate = (4.6 * aspect, 4.6) if aspect <= 2.0 else (9.2, 9.2 / aspect)
+    left, bottom, top, gap, side, right = 0.8, 0.55, 0.4, 0.95, 2.6, 0.2
+    w, h = left + w_plate + gap + side + right, bottom + max(h_plate, 3.8) + top
+    fig = Figure(figsize=(w, h))
+    ax = fig.add_axes((left / w, bottom / h, w_plate / w, h_plate / h))
+    x_side, h_errs = (left + w_plate + gap) / w, h - top - bottom - 2.0  # the key's 1.6 in above the errors
+    keys = fig.add_axes((x_side, (bottom + h_errs + 0.4) / h, side / w, 1.6 / h))
+    errs = fig.add_axes((x_side, bottom / h, side / w, h_errs / h))
     _plate_axes(ax, cfg, "True and estimated trajectory (the paper's Figs. 5 and 8)")
     ax.plot(truth[:, 0], truth[:, 1], "-", color=colour("truth"), lw=3.5, alpha=0.3, label="truth", zorder=2)
     ax.plot(truth[0, 0], truth[0, 1], "o", ms=7, mfc="white", mec=colour("truth"), label="start", zorder=9)
@@ -336,7 +344,7 @@ def trajectory_figure(cfg, truth, estimates: dict, path, t=None) -> Path:
         errs.semilogy(tt, np.maximum(error, 1e-6) * 1e3, lw=0.9, label=f"{name} error", **kw)
     ax.set_xlim(lo[0], hi[0])
     ax.set_ylim(lo[1], hi[1])
-    ax.set_aspect("equal")  # the figure's size is cut to the tracks' aspect: the box fills its place
+    ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     handles, labels = ax.get_legend_handles_labels()
@@ -349,23 +357,9 @@ def trajectory_figure(cfg, truth, estimates: dict, path, t=None) -> Path:
     errs.set_title("position error (log scale)", fontsize=9)
     errs.set_xlabel("pose" if t is None else "t [s]", fontsize=8)
     errs.set_ylabel("position error [mm]", fontsize=8)
-    errs.tick_params(labelsize=7)
+    errs.tick_params(which="both", labelsize=7)
     errs.grid(True, which="both", alpha=0.3)
-    _trim_to_box(fig, ax)
     return _save(fig, path)
-
-
-def _trim_to_box(fig: Figure, ax, rounds: int = 2) -> None:
-    """Cut the figure's slack around ``ax``, an equal-aspect axes whose box the layout shrank to fit its limits
-    inside its place: the figure loses the difference, so that the box fills its place and no band is blank."""
-    for _ in range(rounds):
-        fig.draw_without_rendering()  # lays out (constrained) and applies the aspect
-        place, box = ax.get_position(original=True), ax.get_position()
-        w, h = fig.get_size_inches()
-        cut = np.array([(place.width - box.width) * w, (place.height - box.height) * h])
-        if (cut < 0.02).all():
-            return
-        fig.set_size_inches(w - max(cut[0], 0.0), h - max(cut[1], 0.0))
 
 
 def error_figure(t, errors: dict, path, bound=None, headings: dict | None = None) -> Path:
