@@ -327,9 +327,13 @@ class FloorWatch:
             )
 
 
-def controls_for_frames(t_frames: np.ndarray, t_controls: np.ndarray, controls: np.ndarray) -> np.ndarray:
+def controls_for_frames(
+    t_frames: np.ndarray, t_controls: np.ndarray, controls: np.ndarray, outside: bool = False
+) -> np.ndarray:
     """(T, 2) command per frame: the control row stamped at the frame's time (within half a frame).
 
+    outside: frames more than half a frame before the first command or after the last get NaN rows (a robot's
+    controls that cover only its frames on the floor, ``simulate --present``); a gap within is still refused.
     FloorlocError naming the first frame without one.
     """
     if len(t_controls) == 0:
@@ -339,11 +343,16 @@ def controls_for_frames(t_frames: np.ndarray, t_controls: np.ndarray, controls: 
     best = np.where(np.abs(t_controls[prev] - t_frames) < np.abs(t_controls[idx] - t_frames), prev, idx)
     gap = np.abs(t_controls[best] - t_frames)
     half = 0.5 * np.median(np.diff(t_frames)) if len(t_frames) > 1 else np.inf
-    bad = np.flatnonzero(gap > half + 1e-9)
+    away = np.zeros(len(t_frames), dtype=bool)
+    if outside:
+        away = (t_frames < t_controls[0] - half - 1e-9) | (t_frames > t_controls[-1] + half + 1e-9)
+    bad = np.flatnonzero((gap > half + 1e-9) & ~away)
     if bad.size:
         k = int(bad[0])
         raise FloorlocError(f"controls: no command within half a frame of frame {k} (t = {t_frames[k]:.6g} s)")
-    return controls[best]
+    out = np.asarray(controls, dtype=float)[best]
+    out[away] = np.nan
+    return out
 
 
 def run(

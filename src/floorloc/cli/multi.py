@@ -184,7 +184,7 @@ def localize_several(cfg, frames, controls, robots, method, seed, out, opts) -> 
     for rid in ids:
         if rid in controls:
             t_u, rows = read_controls(controls[rid])
-            u[rid] = controls_for_frames(rec.t, t_u, rows)
+            u[rid] = controls_for_frames(rec.t, t_u, rows, outside=True)  # it may cover its frames on the floor only
         else:
             u[rid] = None
     fl = Floor(cfg)

@@ -531,6 +531,9 @@ class MultiRobotFilter:
         self.tracks: list[_Track] = []
         self.log_evidence = 0.0  # sum of the frames' predictive log densities (identity hypotheses)
         self.last_evidence = 0.0  # this frame's
+        self.pending = 0  # frames in a row the load cells have weighed a residual load (births)
+        self.ended: dict[str, list] = {}  # track id -> the history of its ended lifetimes (deaths)
+        self.deaths = 0  # tracks ended this frame
 
     def cut(self, spec: RobotSpec) -> float:
         """Column entries [N per N] below which a robot's readings stay under SUPPORT_TOL sigma."""
@@ -540,6 +543,7 @@ class MultiRobotFilter:
         other = MultiRobotFilter.__new__(MultiRobotFilter)
         other.__dict__.update(self.__dict__)
         other.tracks = [t.copy() for t in self.tracks]
+        other.ended = {k: list(v) for k, v in self.ended.items()}
         for new, old in zip(other.tracks, self.tracks):
             new.history = list(old.history)
         return other
@@ -1032,17 +1036,27 @@ def _filter_settings(floor, options) -> dict:
 def localize_many(floor, robots, t, frames, controls: dict, options, rng: np.random.Generator) -> dict:
     """Localize several known robots over a recording; their readings sum.
 
-    floor: the ``Floor``; robots: ``RobotSpec`` list (ids unique); t (T,) [s]; frames (T, S) [N] in the
-    config's sensor order; controls: id -> (T, 2) [m/s, rad/s] per frame, or None (or absent) for a robot
-    without (no-controls motion, velocities in its state); options: ``localization.Options`` (particles per
-    robot, motion noise); rng: every draw.
-    -> id -> ``TrackResult`` over every frame.  A robot whose payload is a range has its mass estimated.
+    floor: the ``Floor``; robots: ``RobotSpec`` list (ids unique); t (T,) [s]; frames (T, S) in the config's
+    sensor order; controls: id -> (T, 2) [m/s, rad/s] per frame (NaN rows where the robot has no command: off
+    the floor, it is held still there while still tracked), or None (or absent) for a robot without (no-controls
+    motion, velocities in its state); options: ``localization.Options`` (particles per robot, motion noise);
+    rng: every draw.
+    -> id -> ``TrackResult`` over the frames its robot was tracked (none for a robot never found).  A robot
+    whose payload is a range has its mass estimated.
 
-    The robots are found at the first frame one after another on the residual readings, laid on the grid in
-    the order whose joint fit explains them best (``_start_orders``: a light robot laid first takes a heavier
-    one's place); which cloud is which robot is settled by competing assignments (those of robots of one
-    type, for at most ``MAX_HYPOTHESIS_ROBOTS`` robots), the one the readings and the controls explain best
-    kept (compared on the frames every hypothesis explains: none lost, no payload change).
+    On a floor whose every support is a load cell a robot is absent until the cells weigh its load: a residual
+    load (readings minus the tracks' expected ones) above BIRTH_FRACTION of the lightest absent robot's weight
+    for BIRTH_FRAMES frames (at the first frame at once) starts the absent robots whose weights it matches
+    (``_weighed_robots``) from the global search, as ``localize_auto``'s births; a track whose support the
+    readings explain better without it for DEATH_FRAMES frames ends (``_deaths``: its robot was lifted off),
+    and its robot is absent again.  On other floors every robot must be on the floor at the first frame.
+
+    The robots found together are laid on the grid in the order whose joint fit explains them best
+    (``_start_orders``: a light robot laid first takes a heavier one's place); which cloud is which robot, and
+    which robots of one type are absent, is settled by competing assignments (``_identity_hypotheses``, for at
+    most ``MAX_HYPOTHESIS_ROBOTS`` robots), the one the readings and the controls explain best kept (compared
+    on the frames every hypothesis explains: as many tracks in each, none lost, dying or awaiting a birth, no
+    payload change).
     """
     from floorloc.localization import motion_model
 
@@ -1063,46 +1077,160 @@ def localize_many(floor, robots, t, frames, controls: dict, options, rng: np.ran
     controls = {k: (None if u is None else np.asarray(u, dtype=float)) for k, u in controls.items()}
     motions = {r.id: motion_model(floor, options, controls.get(r.id) is not None) for r in robots}
     mf = MultiRobotFilter(floor, rng=rng, **_filter_settings(floor, options))
-    # Frame 0: every robot at once (``search_many``).
-    for tr in mf.search_many(robots, [motions[i] for i in ids], frames[0], ids, 0):
-        mf.add_track(tr)
-    missing = [i for i in ids if i not in {tr.id for tr in mf.tracks}]
-    if missing:
-        raise FloorlocError(f"robot {quote(missing[0])}: the first frame carries no load for it")
-    mf.tracks.sort(key=lambda tr: ids.index(tr.id))
-    hypotheses = [mf]
-    same = [[j for j, o in enumerate(robots) if o.same_type(r)] for r in robots]
-    if 1 < len(robots) <= MAX_HYPOTHESIS_ROBOTS:
-        for perm in itertools.permutations(range(len(robots))):
-            if list(perm) == list(range(len(robots))) or any(perm[i] not in same[i] for i in range(len(robots))):
-                continue
-            h = mf.copy()
-            for i, j in enumerate(perm):  # robot i takes the cloud found for robot j
-                src = mf.tracks[j]
-                h.tracks[i].particles = _retype(src.particles, motions[robots[i].id].state_dim)
-                h.tracks[i].log_w = src.log_w.copy()
-                h.prepare(h.tracks[i])
-            hypotheses.append(h)
-    for h in hypotheses:
-        h.record(float(t[0]))
+    weighed = floor.statics_exact
+    if not weighed:  # no births: every robot at the first frame (``search_many``)
+        for tr in mf.search_many(robots, [motions[i] for i in ids], frames[0], ids, 0):
+            mf.add_track(tr)
+        missing = [i for i in ids if i not in {tr.id for tr in mf.tracks}]
+        if missing:
+            raise FloorlocError(f"robot {quote(missing[0])}: the first frame carries no load for it")
+        mf.tracks.sort(key=lambda tr: ids.index(tr.id))
+    hypotheses = [mf] if weighed else _identity_hypotheses(mf, robots, motions, ids)
     dts = frame_intervals(t)
-    for k in range(1, len(t)):
-        u = {i: (None if controls.get(i) is None else controls[i][k]) for i in ids}
-        for h in hypotheses:
-            h.step(u, frames[k], float(dts[k]))
-        # The hypotheses are compared on the frames they all explain: a payload change or a lost track makes
-        # one frame's density meaningless (millions of nats either way) for every hypothesis.
-        if not any(_lost(tr) or tr.jumped for h in hypotheses for tr in h.tracks):
+    for k in range(len(t)):
+        z = frames[k]
+        if k > 0:
+            u = {i: _command(controls.get(i), k) for i in ids}
             for h in hypotheses:
-                h.log_evidence += h.last_evidence
+                if h.tracks:
+                    h.step(u, z, float(dts[k]))
+                else:
+                    h.last_evidence = 0.0
+                h.deaths = _deaths(h, z, h.ended)
+            # The hypotheses are compared on the frames they all explain: a payload change, a lost track, a
+            # robot lifted off or put down makes one frame's density meaningless (millions of nats either way).
+            quiet = len({len(h.tracks) for h in hypotheses}) == 1 and not any(
+                h.deaths or h.pending or any(_lost(tr) or tr.jumped or tr.dead_frames for tr in h.tracks)
+                for h in hypotheses
+            )
+            if quiet:
+                for h in hypotheses:
+                    h.log_evidence += h.last_evidence
+            for h in hypotheses:
+                _recover_lost(h, z, motions, k)
+        if weighed:
+            hypotheses = [v for h in hypotheses for v in _births(h, robots, motions, z, k)]
         for h in hypotheses:
-            _recover_lost(h, frames[k], motions, k)
             h.record(float(t[k]))
         if len(hypotheses) > 1:
             best = max(h.log_evidence for h in hypotheses)
             hypotheses = [h for h in hypotheses if h.log_evidence > best - HYPOTHESIS_MARGIN]
     best = max(hypotheses, key=lambda h: h.log_evidence)
-    return _results({tr.id: tr.history for tr in best.tracks})
+    histories = {i: list(best.ended.get(i, [])) for i in ids}
+    for tr in best.tracks:
+        histories[tr.id] += tr.history
+    out = _results(histories)
+    empty = np.zeros(0)
+    for i in ids:
+        if i not in out:
+            out[i] = TrackResult(empty, np.zeros((0, 3)), np.zeros((0, 3, 3)), empty, empty)
+    return {i: out[i] for i in ids}
+
+
+def _command(u: np.ndarray | None, k: int) -> np.ndarray | None:
+    """A robot's command (2,) at frame k, zero (held still) where its controls have none (a NaN row)."""
+    if u is None:
+        return None
+    row = u[k]
+    return row if np.isfinite(row).all() else np.zeros(2)
+
+
+def _births(h: MultiRobotFilter, robots: list, motions: dict, z: np.ndarray, k: int) -> list[MultiRobotFilter]:
+    """Start the absent robots whose load the cells weigh (``localize_many``): -> [h] or, after a birth, h and
+    its identity hypotheses among the robots of one type that were absent."""
+    present = {tr.id for tr in h.tracks}
+    absent = [r for r in robots if r.id not in present]
+    if not absent:
+        return [h]
+    load = _cell_total(h.floor, h.residual(z))
+    lightest = min(r.mass_range[0] for r in absent) * GRAVITY
+    h.pending = h.pending + 1 if load > BIRTH_FRACTION * lightest else 0
+    if not (h.pending >= BIRTH_FRAMES or (k == 0 and h.pending)):
+        return [h]
+    h.pending = 0
+    born = _weighed_robots(h, absent, [motions[r.id] for r in absent], z)
+    for tr in h.search_many(born, [motions[r.id] for r in born], z, [r.id for r in born], k):
+        h.add_track(tr)
+        log.info("frame %d: %s put down", k, tr.id)
+    ids = [r.id for r in robots]
+    h.tracks.sort(key=lambda tr: ids.index(tr.id))
+    return _identity_hypotheses(h, robots, motions, [r.id for r in absent])
+
+
+def _weighed_robots(h: MultiRobotFilter, absent: list, motions: list, z: np.ndarray) -> list:
+    """The absent robots (``RobotSpec`` list, config order) the residual load of z (S,) weighs: the set whose
+    weight range [N] comes nearest to what the load cells carry beyond the tracks' expected readings, within
+    five of the sum's sigma (the cells' noise and the tracks' mass spread); of several such sets, the one whose
+    grid fit (``_grid_fit``) leaves the least chi-square, the larger set and config order first on a tie (sets
+    that differ only in which robots of one type and mass range they hold fit alike: the first is tried)."""
+    residual = h.residual(z)
+    load = _cell_total(h.floor, residual)
+    cells = h.floor.load_cells
+    spread = float(np.sum(h.noise_var[cells])) + GRAVITY**2 * sum(tr.mass_var for tr in h.tracks)
+    kind = []
+    for i, r in enumerate(absent):
+        same = [j for j in range(i) if absent[j].same_type(r) and absent[j].mass_range == r.mass_range]
+        kind.append(kind[same[0]] if same else i)
+    subsets, seen = [], set()
+    for size in range(len(absent), 0, -1):
+        for sub in itertools.combinations(range(len(absent)), size):
+            key = tuple(sorted(kind[i] for i in sub))
+            if key in seen:
+                continue
+            seen.add(key)
+            lo = sum(absent[i].mass_range[0] for i in sub) * GRAVITY
+            hi = sum(absent[i].mass_range[1] for i in sub) * GRAVITY
+            subsets.append((max(lo - load, load - hi, 0.0), sub))
+    nearest = min(d for d, _ in subsets)
+    close = [sub for d, sub in subsets if d <= nearest + 5.0 * math.sqrt(spread)]
+    if len(close) > 1:
+        fits = [
+            h._grid_fit([absent[i] for i in sub], [motions[i] for i in sub], residual, tuple(range(len(sub))))[2]
+            for sub in close
+        ]
+        close = [close[int(np.argmin(fits))]]
+    return [absent[i] for i in close[0]]
+
+
+def _identity_hypotheses(mf: MultiRobotFilter, robots: list, motions: dict, among: list) -> list[MultiRobotFilter]:
+    """mf, then a copy for each other assignment of its clouds of the robots ``among`` (ids) to those robots of
+    the same type (``RobotSpec.same_type``), for at most ``MAX_HYPOTHESIS_ROBOTS`` robots in all: robot i takes
+    the cloud found for robot perm[i], or is absent where that robot has none."""
+    if not 1 < len(robots) <= MAX_HYPOTHESIS_ROBOTS or len(among) < 2:
+        return [mf]
+    idx = [j for j, r in enumerate(robots) if r.id in among]
+    found = {tr.id: tr for tr in mf.tracks}
+    if not any(robots[j].id in found for j in idx):
+        return [mf]
+    out = [mf]
+    seen = {tuple(robots[j].id if robots[j].id in found else None for j in idx)}
+    for perm in itertools.permutations(idx):
+        if list(perm) == idx or any(not robots[i].same_type(robots[j]) for i, j in zip(idx, perm)):
+            continue
+        key = tuple(robots[j].id if robots[j].id in found else None for j in perm)
+        if key in seen:
+            continue
+        seen.add(key)
+        h = mf.copy()
+        own = {tr.id: tr for tr in h.tracks}
+        keep = [tr for tr in h.tracks if tr.id not in among]
+        for i, j in zip(idx, perm):  # robot i takes the cloud found for robot j
+            src = found.get(robots[j].id)
+            if src is None:
+                continue
+            r = robots[i]
+            tr = own.get(r.id)
+            if tr is None:  # absent in mf: its track from j's
+                tr = _Track(r.id, r, motions[r.id], src.particles, src.log_w, src.mass, src.mass_var, src.born,
+                            settled=src.settled, unit=frozenset([r.id]))  # fmt: skip
+            tr.particles = _retype(src.particles, motions[r.id].state_dim)
+            tr.log_w = src.log_w.copy()
+            h.prepare(tr)
+            keep.append(tr)
+        ids = [r.id for r in robots]
+        h.tracks = sorted(keep, key=lambda tr: ids.index(tr.id))
+        out.append(h)
+    return out
 
 
 def _start_orders(specs: list) -> list[tuple[int, ...]]:
@@ -1204,19 +1332,22 @@ def localize_auto(floor, robot: RobotSpec, t, frames, options, rng: np.random.Ge
     return _results(dict(sorted(histories.items(), key=lambda kv: int(kv[0][5:]))))
 
 
-def _deaths(mf: MultiRobotFilter, z: np.ndarray, histories: dict) -> None:
-    """End the tracks whose support is explained better without them (DEATH_FRAMES in a row).  One at a time,
-    the worst first, each judged on the residual the others still leave: a robot lifted off beside another
-    must not take its neighbour's track with it."""
+def _deaths(mf: MultiRobotFilter, z: np.ndarray, histories: dict) -> int:
+    """End the tracks whose support is explained better without them (DEATH_FRAMES in a row), their histories
+    (less the DEATH_FRAMES - 1 frames already without their robot) added to histories[id]; -> how many ended.
+    One at a time, the worst first, each judged on the residual the others still leave: a robot lifted off
+    beside another must not take its neighbour's track with it."""
     for tr in mf.tracks:
         tr.dead_frames = tr.dead_frames + 1 if _excess(mf, tr, z) > 0 else 0
+    ended = 0
     while True:
         dying = [tr for tr in mf.tracks if tr.dead_frames >= DEATH_FRAMES]
         if not dying:
-            return
+            return ended
         worst = max(dying, key=lambda tr: _excess(mf, tr, z))
         log.info("%s ended", worst.id)
-        histories[worst.id] = worst.history[: len(worst.history) - (DEATH_FRAMES - 1)]
+        histories.setdefault(worst.id, []).extend(worst.history[: len(worst.history) - (DEATH_FRAMES - 1)])
+        ended += 1
         mf.tracks = [tr for tr in mf.tracks if tr is not worst]
         for tr in mf.tracks:
             if tr.dead_frames >= DEATH_FRAMES and _excess(mf, tr, z) <= 0:
