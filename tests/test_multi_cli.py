@@ -366,6 +366,28 @@ def test_robots_put_down_and_lifted_off_are_tracked_by_auto(tmp_path):
     assert figures["ospa_mean"] < 0.02
 
 
+@pytest.mark.parametrize(("window", "span"), [("r2=:1.5", (0.0, 1.45)), ("r2=1:", (1.0, 2.5))], ids=["lift", "put"])
+def test_localize_by_id_follows_robots_put_down_and_lifted_off(tmp_path, window, span):
+    """simulate --present, then localize by id with each robot's own controls (r2's cover only its frames on
+    the floor): accepted, r2.tum holds poses only while r2 is on the floor (its track ends within a frame of
+    the lift-off, starts within two of the put-down), and evaluate scores both robots on their frames."""
+    run, est = tmp_path / "run", tmp_path / "est"
+    res = invoke("simulate", TWO, *_two(tmp_path), "--present", window, "--duration", "2.5", "--out", run)
+    assert res.exit_code == 0, res.output
+    assert tuple(read_controls(run / "controls_r2.csv")[0][[0, -1]]) == span
+    res = invoke("localize", TWO, run / "frames.csv", "--controls", f"r1={run / 'controls_r1.csv'}",
+                 "--controls", f"r2={run / 'controls_r2.csv'}", "--particles", "300", "--seed", "5", "--out", est)  # fmt: skip
+    assert res.exit_code == 0, res.output
+    t_est, _ = read_tum(est / "r2.tum")
+    assert span[0] <= t_est[0] <= span[0] + 2 * 0.05 + 1e-9 and span[1] <= t_est[-1] <= span[1] + 0.05 + 1e-9
+    assert len(read_tum(est / "r1.tum")[0]) == 51
+    res = invoke("evaluate", TWO, "--gt", run, "--est", est, "--json")
+    assert res.exit_code == 0, res.output
+    figures = json.loads(res.stdout)["robots"]
+    assert figures["r2"]["n"] == len(t_est) and figures["r1"]["n"] == 51
+    assert figures["r1"]["position_rmse_converged"] < 0.005
+
+
 def test_present_windows_out_of_the_run_are_refused(tmp_path):
     res = invoke("simulate", TWO, *_two(tmp_path), "--present", "r2=3:1", "--duration", "2", "--out", tmp_path / "o")
     assert res.exit_code == 1 and "present of 'r2': times must lie in the run [0, 2] s" in res.stderr

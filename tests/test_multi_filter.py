@@ -232,6 +232,70 @@ def test_a_robot_put_down_is_found(floor):
     assert np.hypot(*(res["track0"].poses[-1, :2] - pa[-1, :2])) < 0.01
 
 
+def _shared_pair(floor, n):
+    """Two robots on neighbouring panels (the pedestals of their seam carry both): specs, truth, controls."""
+    specs = [RobotSpec.from_model(floor.robot, "a"), RobotSpec.from_model(floor.robot, "b")]
+    pa, ua = straight((0.95, 0.75), 0.0, 0.04, 0.3, n)
+    pb, ub = straight((1.45, 1.05), 2.0, 0.06, -0.2, n)
+    return specs, {"a": pa, "b": pb}, {"a": ua, "b": ub}
+
+
+def _ratio(est, truth, bound) -> float:
+    """RMSE of est (n, 3) against truth (n, 3) over the RMS of the joint bound's position (n, 3, 3)."""
+    e = np.hypot(*(est[:, :2] - truth[:, :2]).T)
+    return float(np.sqrt(np.mean(e**2)) / np.sqrt(np.mean(position_bound(bound) ** 2)))
+
+
+#: Frames a lifted robot's track may outlive its last frame on the floor (DEATH_FRAMES = 2: the frame it is found
+#: explained better without it is cut, the track ends on its last frame on the floor), and a put-down robot may
+#: wait for its first pose (BIRTH_FRAMES = 2: its load weighed twice, from the frame after the put-down).
+LIFT_FRAMES, PUT_FRAMES = 1, 2
+
+
+def test_a_robot_by_id_lifted_off_ends_and_the_other_keeps_its_bound(floor):
+    """localize_many by id, b lifted off at frame 25 beside a (they share pedestals), b's controls NaN after:
+    b's track ends within LIFT_FRAMES of its last frame on the floor, and a stays within 1.6 x its joint PCRB
+    after the lift-off (a track kept for b took a's load: 141 x the bound)."""
+    n, off = 50, 25
+    specs, truth, ctrl = _shared_pair(floor, n)
+    on = np.arange(n) < off
+    gone = {"a": truth["a"], "b": np.where(on[:, None], truth["b"], np.nan)}
+    ctrl["b"] = np.where(on[:, None], ctrl["b"], np.nan)
+    t = DT * np.arange(n)
+    z = noisy(floor, expected_readings(floor, specs, gone), 11)
+    res = localize_many(floor, specs, t, z, ctrl, Options(particles=P), np.random.default_rng(12))
+    last = int(np.searchsorted(t, res["b"].t[-1]))
+    assert off - 1 <= last <= off - 1 + LIFT_FRAMES
+    assert np.all(np.diff(res["b"].t) > 0) and res["b"].t[0] == 0.0
+    assert len(res["a"].t) == n
+    bound = joint_pcrb(floor, specs, gone, ctrl, Options(), DT, present={"b": on})
+    assert _ratio(res["a"].poses[off:], truth["a"][off:], bound.pose["a"][off:]) <= 1.6
+
+
+def test_a_robot_by_id_put_down_is_picked_up(floor):
+    """localize_many by id, b put down at frame 15 beside a (it was refused: the first frame carries no load for
+    it), its controls NaN before: b's first pose within PUT_FRAMES of the put-down, b within 5 mm of its truth
+    from 1 s after; a, pulled by b's load in the frames before b's birth (about 8 mm), within 1 cm throughout
+    and within 1.6 x its joint PCRB from 1 s after the put-down."""
+    n, put = 50, 15
+    specs, truth, ctrl = _shared_pair(floor, n)
+    on = np.arange(n) >= put
+    late = {"a": truth["a"], "b": np.where(on[:, None], truth["b"], np.nan)}
+    ctrl["b"] = np.where(on[:, None], ctrl["b"], np.nan)
+    t = DT * np.arange(n)
+    z = noisy(floor, expected_readings(floor, specs, late), 13)
+    res = localize_many(floor, specs, t, z, ctrl, Options(particles=P), np.random.default_rng(14))
+    first = int(np.searchsorted(t, res["b"].t[0]))
+    assert put <= first <= put + PUT_FRAMES
+    k = np.searchsorted(t, res["b"].t)
+    settled = k >= put + 20
+    assert settled.sum() >= n - put - 20
+    assert np.hypot(*(res["b"].poses[settled, :2] - truth["b"][k[settled], :2]).T).max() < 0.005
+    bound = joint_pcrb(floor, specs, late, ctrl, Options(), DT, present={"b": on})
+    assert np.hypot(*(res["a"].poses[:, :2] - truth["a"][:, :2]).T).max() < 0.01
+    assert _ratio(res["a"].poses[put + 20 :], truth["a"][put + 20 :], bound.pose["a"][put + 20 :]) <= 1.6
+
+
 @pytest.mark.parametrize(
     ("call", "message"),
     [
