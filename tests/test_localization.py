@@ -144,6 +144,13 @@ def test_controls_are_matched_to_frames_by_time():
     assert controls_for_frames(t + 0.01, t, u)[:, 0] == pytest.approx(np.arange(5.0))
     with pytest.raises(FloorlocError, match="no command within half a frame of frame 5"):
         controls_for_frames(np.arange(6) * 0.05, t, u)
+    # outside=True: a robot's controls covering only its frames on the floor (NaN rows beyond); a gap within
+    # is still refused.
+    frames = np.arange(-2, 8) * 0.05
+    got = controls_for_frames(frames, t, u, outside=True)
+    assert np.isnan(got[[0, 1, 7, 8, 9]]).all() and got[2:7, 0] == pytest.approx(np.arange(5.0))
+    with pytest.raises(FloorlocError, match="no command within half a frame of frame 4 "):
+        controls_for_frames(frames, np.delete(t, 2), np.delete(u, 2, axis=0), outside=True)
 
 
 def test_latency_moves_the_estimate_by_the_command_of_the_frame(floor):
