@@ -1,12 +1,24 @@
-"""Sweeps: the same tasks give the same rows in this process and on a Dask cluster; a restart skips what
-is done."""
+"""Sweeps: the same tasks give the same rows in this process, on a local pool and on a real Dask cluster (a
+``dask scheduler`` and two ``dask worker`` processes on loopback); a restart skips what is done; Ctrl-C (or
+SIGTERM, or the parent killed) leaves no worker running and only whole rows, and the rerun completes it."""
 
 from __future__ import annotations
 
+import json
+import logging
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
 import pytest
-from conftest import require
+from click.testing import CliRunner
+from conftest import ROOT, require
 
 from floorloc import sweep
+from floorloc.cli import cli
 
 SPEC = """configs = ["paper_sim.toml"]
 scenarios = ["white"]
@@ -15,6 +27,17 @@ particles = [300]
 seeds = [0, {stop}]
 duration = 1.0
 """
+#: Tasks slow enough that a signal sent when the first row is written finds most of them still to run.
+SLOW = """configs = ["paper_sim.toml"]
+methods = ["pf"]
+particles = [1500]
+seeds = 16
+duration = 3.0
+"""
+#: The command line in a child process (this checkout's floorloc).
+FLOORLOC = [sys.executable, "-c", "from floorloc.cli import main; main()"]
+#: A bound on any wait of these tests [s], so that a broken stop fails instead of hanging the suite.
+DEADLINE = 120.0
 
 
 def _spec(tmp_path, stop: int):
@@ -27,6 +50,37 @@ def _figures(rows):
     return [{k: v for k, v in r.items() if k != "seconds"} for r in rows]
 
 
+def _env(cache: Path) -> dict:
+    return os.environ | {"PYTHONPATH": str(ROOT / "src"), "FLOORLOC_CACHE_DIR": str(cache)}
+
+
+def _wait(what, until, proc=None):
+    """Poll until() is true; fail (never hang) after DEADLINE s or when proc ended first."""
+    end = time.monotonic() + DEADLINE
+    while not until():
+        if proc is not None and proc.poll() is not None:
+            pytest.fail(f"the sweep ended (status {proc.returncode}) before {what}")
+        if time.monotonic() > end:
+            pytest.fail(f"no {what} within {DEADLINE:.0f} s")
+        time.sleep(0.02)
+
+
+def _rows_written(out: Path) -> int:
+    path = out / sweep.RESULTS
+    return max(0, len(path.read_bytes().splitlines()) - 1) if path.exists() else 0
+
+
+def _assert_whole_rows(out: Path) -> list[str]:
+    """Every line of results.csv is a whole row (or the header), ends in a newline; -> the task keys."""
+    data = (out / sweep.RESULTS).read_text()
+    assert data.endswith("\n")
+    lines = data.splitlines()
+    assert lines[0] == ",".join(sweep.TASK_COLUMNS + sweep.RESULT_COLUMNS)
+    width = len(sweep.TASK_COLUMNS + sweep.RESULT_COLUMNS)
+    assert all(len(line.split(",")) == width for line in lines[1:])  # no field of a row holds a comma
+    return [line.split(",", 1)[0] for line in lines[1:]]
+
+
 @pytest.fixture(scope="module")
 def local(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("local")
@@ -37,38 +91,258 @@ def local(tmp_path_factory):
     return tmp, tasks, rows, ran
 
 
-def test_a_sweep_on_a_dask_cluster_gives_the_local_rows(local, tmp_path, monkeypatch):
-    require("distributed", "the sweep's Dask executor (pip install floorloc[dask])")
-    from distributed import Client, LocalCluster
+def _stop(proc: subprocess.Popen) -> None:
+    """End proc's process group: SIGTERM, then SIGKILL."""
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGTERM)
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
 
+
+@pytest.fixture(scope="module")
+def scheduler(local):
+    """A real ``dask scheduler`` and two ``dask worker`` processes on loopback, stopped after the module
+    (a failing test too): -> the scheduler's address.  They share the in-process rows' influence field."""
+    require("distributed", "the sweep's Dask executor (pip install floorloc[dask])")
+    from distributed import Client
+
+    tmp = local[0]
+    dask = str(Path(sys.executable).parent / "dask")
+    env, info = _env(tmp / "cache"), tmp / "scheduler.json"
+    started = []
+    try:
+        log = open(tmp / "dask.log", "wb")  # noqa: SIM115 (closed below)
+        args = dict(env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+        started.append(
+            subprocess.Popen(
+                [dask, "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard", "--scheduler-file", info],
+                **args,
+            )
+        )
+        for _ in range(2):
+            started.append(
+                subprocess.Popen(
+                    [dask, "worker", "--scheduler-file", info, "--host", "127.0.0.1", "--nthreads", "1"]
+                    + ["--no-nanny", "--no-dashboard"],
+                    **args,
+                )
+            )
+        _wait("scheduler file", lambda: info.exists() and info.stat().st_size > 0)
+        address = json.loads(info.read_text())["address"]
+        assert address.startswith("tcp://127.0.0.1:")
+        with Client(address, timeout=30, set_as_default=False) as client:
+            client.wait_for_workers(2, timeout=DEADLINE)
+        yield address
+    finally:
+        for p in reversed(started):
+            _stop(p)
+        log.close()
+
+
+def _scheduler_tasks(address: str) -> list[str]:
+    from distributed import Client
+
+    with Client(address, timeout=30, set_as_default=False) as client:
+        return client.run_on_scheduler(lambda dask_scheduler: [str(k) for k in dask_scheduler.tasks])
+
+
+def test_a_sweep_on_a_real_dask_cluster_gives_the_local_rows(local, scheduler, tmp_path):
     tmp, tasks, rows, ran = local
-    # The same influence field (a worker thread that builds its own may round its last bits differently)
-    monkeypatch.setenv("FLOORLOC_CACHE_DIR", str(tmp / "cache"))
     assert ran == 4 and [r["task"] for r in rows] == [t.key for t in tasks]
-    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None)
-    with cluster, Client(cluster) as client:
-        dask_rows, dask_ran = sweep.run_sweep(_spec(tmp_path, 2), tmp_path / "out", client=client)
-    assert dask_ran == 4
-    assert _figures(dask_rows) == _figures(rows)
-    pooled_dask, pooled_local = sweep.pooled(tasks, dask_rows), sweep.pooled(tasks, rows)
+    spec = tmp / "spec2.toml"
+    res = subprocess.run(
+        [*FLOORLOC, "sweep", spec, "--out", tmp_path / "out", "--scheduler", scheduler],
+        env=_env(tmp / "cache"),
+        capture_output=True,
+        text=True,
+        timeout=DEADLINE,
+    )
+    assert res.returncode == 0, res.stderr
+    assert "Traceback" not in res.stderr
+    assert res.stdout.splitlines()[0] == f"4 tasks, 4 to run on the Dask scheduler {scheduler}, 0 already in {tmp_path / 'out' / sweep.RESULTS}"
+    dask_rows = sweep.finished_rows(tmp_path / "out")
+    assert _figures(dask_rows[t.key] for t in tasks) == _figures(rows)  # exactly, to the last bit
+    pooled_dask, pooled_local = sweep.pooled(tasks, [dask_rows[t.key] for t in tasks]), sweep.pooled(tasks, rows)
     for group in pooled_local:
         for m, fig in pooled_local[group].items():
             assert {k: v for k, v in pooled_dask[group][m].items() if k != "seconds_per_run"} == {
                 k: v for k, v in fig.items() if k != "seconds_per_run"
             }
-    # and read back from results.csv, the rows are the same numbers
-    assert _figures(sweep.finished_rows(tmp_path / "out")[t.key] for t in tasks) == _figures(rows)
+
+
+def test_a_sweep_on_a_local_pool_gives_the_in_process_rows(local, tmp_path, monkeypatch):
+    tmp, tasks, rows, _ = local
+    monkeypatch.setenv("FLOORLOC_CACHE_DIR", str(tmp / "cache"))  # the spawned workers' field: the same file
+    pool_rows, ran = sweep.run_sweep(_spec(tmp_path, 2), tmp_path / "out", workers=2)
+    assert ran == 4 and _figures(pool_rows) == _figures(rows)
+    assert not (tmp_path / "out" / sweep.LOCK).exists()  # the lock is gone with the sweep
 
 
 def test_a_restarted_sweep_runs_only_the_tasks_not_done(local):
     tmp, tasks, rows, _ = local
     more = _spec(tmp, 3)
-    seen = []
-    all_rows, ran = sweep.run_sweep(more, tmp / "out", workers=1, progress=lambda d, n: seen.append((d, n)))
+    seen, groups = [], []
+    all_rows, ran = sweep.run_sweep(
+        more,
+        tmp / "out",
+        workers=1,
+        progress=lambda d, n: seen.append((d, n)),
+        group_done=lambda g, k: groups.append((g, k)),
+    )
     assert ran == 2 and seen[0] == (4, 6) and seen[-1] == (6, 6)
+    assert groups == [("white on paper_sim.toml, figure8, 1 s, 300 particles", 2)]  # the 2 tasks run now
     assert _figures(all_rows[:2]) == _figures(rows[:2])  # seed 0 and 1 of pf, read back from results.csv
     lines = (tmp / "out" / sweep.RESULTS).read_text().splitlines()
     assert len(lines) == 1 + 6 and lines[0].startswith("task,config,")
     figures = sweep.pooled(more, all_rows)
     (group,) = figures
     assert figures[group]["pf"]["runs"] == 3 and figures[group]["cop"]["runs"] == 3
+
+
+def test_a_row_cut_mid_write_is_dropped_and_its_task_run_again(local, tmp_path, monkeypatch, caplog):
+    tmp, tasks, rows, _ = local
+    monkeypatch.setenv("FLOORLOC_CACHE_DIR", str(tmp / "cache"))
+    out = tmp_path / "out"
+    out.mkdir()
+    whole = (tmp / "out" / sweep.RESULTS).read_bytes().splitlines(keepends=True)[:5]  # header + the 4 rows
+    (out / sweep.RESULTS).write_bytes(b"".join(whole)[:-30])  # the last row cut 30 bytes before its end
+    assert set(sweep.finished_rows(out)) == {t.key for t in tasks[:3]}  # a cut row is not a row
+    with caplog.at_level(logging.WARNING, "floorloc.sweep"):
+        again, ran = sweep.run_sweep(tasks, out, workers=1)
+    assert ran == 1 and "dropped a cut last line" in caplog.text
+    assert _assert_whole_rows(out) == [t.key for t in tasks]  # each once, the cut one run again and whole
+    assert _figures(again) == _figures(rows)
+
+
+def test_a_workers_warning_names_its_task(local, tmp_path, monkeypatch, caplog):
+    from floorloc.evaluation import scoring
+
+    tmp, tasks, _, _ = local
+    monkeypatch.setenv("FLOORLOC_CACHE_DIR", str(tmp / "cache"))
+    real = scoring.score_seed
+
+    def warns(scenario, seed, *args, **kw):
+        if seed == 1:
+            logging.getLogger("floorloc.filters.particle").warning("all particle weights are zero")
+        return real(scenario, seed, *args, **kw)
+
+    monkeypatch.setattr(scoring, "score_seed", warns)
+    with caplog.at_level(logging.WARNING, "floorloc"):
+        sweep.run_sweep(tasks[:2], tmp_path / "out", workers=1)
+    said = [r.getMessage() for r in caplog.records if r.name == "floorloc.sweep"]
+    assert said == [f"task {tasks[1].key}: all particle weights are zero"]
+
+
+def test_the_sweep_shows_a_progress_bar_and_a_line_per_group(local, tmp_path, monkeypatch):
+    tmp = local[0]
+    monkeypatch.setenv("FLOORLOC_CACHE_DIR", str(tmp / "cache"))
+    monkeypatch.setenv("FORCE_COLOR", "1")  # rich draws its bar as on a terminal
+    res = CliRunner().invoke(cli, ["sweep", str(tmp / "spec2.toml"), "--out", str(tmp_path / "o"), "--workers", "1"])
+    assert res.exit_code == 0, res.output
+    assert "4/4" in res.stderr and "tasks/s" in res.stderr  # done / total, the rate (and the time left)
+    assert "done: white on paper_sim.toml, figure8, 1 s, 300 particles (4 tasks)" in res.stderr
+    assert res.stdout.startswith("4 tasks, 4 to run on 1 local worker, 0 already in")
+
+
+def _start(tmp: Path, spec: str, out: Path, *args: str) -> subprocess.Popen:
+    """The sweep CLI in its own process group, stdout to a file (as a user's log): -> the process."""
+    path = tmp / "slow.toml"
+    path.write_text(spec)
+    return subprocess.Popen(
+        [*FLOORLOC, "sweep", str(path), "--out", str(out), *args],
+        env=_env(tmp / "cache"),
+        stdout=open(tmp / "stdout.txt", "wb"),  # noqa: SIM115 (the child holds it)
+        stderr=open(tmp / "stderr.txt", "wb"),  # noqa: SIM115
+        start_new_session=True,
+    )
+
+
+def _alive(pid: int) -> bool:
+    import psutil
+
+    try:
+        return psutil.Process(pid).status() != psutil.STATUS_ZOMBIE
+    except psutil.NoSuchProcess:
+        return False
+
+
+def _resume_runs_the_rest(tmp: Path, out: Path, before: list[str], *args: str) -> None:
+    res = subprocess.run(
+        [*FLOORLOC, "sweep", str(tmp / "slow.toml"), "--out", str(out), *args],
+        env=_env(tmp / "cache"),
+        capture_output=True,
+        text=True,
+        timeout=DEADLINE * 2,
+    )
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.splitlines()[0].startswith(f"16 tasks, {16 - len(before)} to run on ")
+    keys = _assert_whole_rows(out)
+    assert keys[: len(before)] == before and sorted(keys) == sorted(set(keys)) and len(keys) == 16  # each once
+
+
+def test_ctrl_c_stops_the_pool_and_every_worker_and_the_rerun_completes(local, tmp_path):
+    require("psutil", "finds the sweep's worker processes")
+    import psutil
+
+    tmp_cache = local[0] / "cache"
+    (tmp_path / "cache").symlink_to(tmp_cache)
+    out = tmp_path / "out"
+    proc = _start(tmp_path, SLOW, out, "--workers", "2")
+    try:
+        _wait("first line on stdout", lambda: (tmp_path / "stdout.txt").read_text().endswith("\n"), proc)
+        assert (tmp_path / "stdout.txt").read_text() == f"16 tasks, 16 to run on 2 local workers, 0 already in {out / sweep.RESULTS}\n"
+        _wait("first row", lambda: _rows_written(out) >= 1, proc)
+        workers = [p.pid for p in psutil.Process(proc.pid).children(recursive=True)]
+        assert len(workers) >= 2
+        os.killpg(proc.pid, signal.SIGINT)  # as a terminal's Ctrl-C: to the whole group
+        proc.wait(DEADLINE)
+    finally:
+        _stop(proc)
+    assert proc.returncode == 130
+    err = (tmp_path / "stderr.txt").read_text().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: stopped: ") and err[0].endswith("run the same command again to run the rest")
+    _wait("workers to end", lambda: not any(_alive(p) for p in workers))
+    before = _assert_whole_rows(out)
+    assert 1 <= len(before) < 16 and not (out / sweep.LOCK).exists()
+    _resume_runs_the_rest(tmp_path, out, before, "--workers", "2")
+
+
+def test_a_killed_sweep_leaves_no_worker_behind_and_the_rerun_completes(local, tmp_path):
+    require("psutil", "finds the sweep's worker processes")
+    import psutil
+
+    (tmp_path / "cache").symlink_to(local[0] / "cache")
+    out = tmp_path / "out"
+    proc = _start(tmp_path, SLOW, out, "--workers", "2")
+    try:
+        _wait("first row", lambda: _rows_written(out) >= 1, proc)
+        workers = [p.pid for p in psutil.Process(proc.pid).children(recursive=True)]
+        os.kill(proc.pid, signal.SIGKILL)  # no chance to clean up: the workers must notice by themselves
+        proc.wait(DEADLINE)
+        _wait("orphaned workers to end", lambda: not any(_alive(p) for p in workers))
+    finally:
+        _stop(proc)
+    before = _assert_whole_rows(out)  # the kernel releases the lock with the process: the rerun may go on
+    _resume_runs_the_rest(tmp_path, out, before, "--workers", "2")
+
+
+def test_ctrl_c_on_dask_cancels_the_futures_and_the_rerun_completes(local, scheduler, tmp_path):
+    (tmp_path / "cache").symlink_to(local[0] / "cache")
+    out = tmp_path / "out"
+    proc = _start(tmp_path, SLOW, out, "--scheduler", scheduler)
+    try:
+        _wait("first row", lambda: _rows_written(out) >= 1, proc)
+        proc.send_signal(signal.SIGINT)
+        proc.wait(DEADLINE)
+    finally:
+        _stop(proc)
+    assert proc.returncode == 130
+    err = (tmp_path / "stderr.txt").read_text().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: stopped: "), err
+    _wait("the scheduler to drop the sweep's tasks", lambda: not _scheduler_tasks(scheduler))
+    before = _assert_whole_rows(out)
+    assert 1 <= len(before) < 16
+    _resume_runs_the_rest(tmp_path, out, before, "--scheduler", scheduler)

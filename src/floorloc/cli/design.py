@@ -206,35 +206,63 @@ def design_command(config, n, kind, candidates, keep, out, plot, seed, n_poses, 
     console.print(f"layout written to {out}" + (f", figure to {plot}" if plot else ""))
 
 
+def _scheduler(ctx, param, value):
+    """--scheduler's value, checked (a usage error for another scheme than tcp://, or no port)."""
+    from floorloc.sweep import check_scheduler
+
+    if value is None:
+        return None
+    try:
+        return check_scheduler(value)
+    except ValueError as exc:
+        raise click.BadParameter(f"{value}: {exc}") from None
+
+
 @cli.command("sweep")
 @click.argument("spec")
 @click.option("--out", type=FOLDER, required=True, help="Folder of results.csv (appended, resumable) and table.txt.")
-@click.option("--workers", type=click.IntRange(min=1), help="Local worker processes (default: this machine's cores).")
-@click.option("--scheduler", metavar="ADDRESS", help="Run on this Dask scheduler instead (tcp://HOST:8786).")
-def sweep_command(spec, out, workers, scheduler):
+@click.option(
+    "--workers",
+    type=click.IntRange(min=1),
+    help="Local worker processes (default: this machine's cores, at most one a task).",
+)
+@click.option(
+    "--scheduler", metavar="ADDRESS", callback=_scheduler, help="Run on this Dask scheduler instead (tcp://HOST:8786)."
+)
+@click.pass_context
+def sweep_command(ctx, spec, out, workers, scheduler):
     """Run every task of the sweep SPEC (a TOML file; see floorloc.sweep) not yet in OUT/results.csv, then
-    print and write the pooled accuracy table."""
+    print and write the pooled accuracy table.  Ctrl-C stops it (the workers too) with whole rows written:
+    the same command again runs the rest."""
     import os
 
     from floorloc import sweep
-    from floorloc.cli.options import LazyProgress
+    from floorloc.cli.options import CountProgress, Interrupted
     from floorloc.io.files import check_output_dir
 
     if workers is not None and scheduler is not None:
         raise click.UsageError("give --workers or --scheduler, not both")
     check_output_dir(out, "--out", files=(sweep.RESULTS, sweep.TABLE))
-    tasks = sweep.load_spec(spec)
+    tasks = sweep.load_spec(spec)  # every task checked: a refused one leaves nothing behind
     done = sweep.finished_rows(out)  # a foreign results.csv is refused before any work
     pending = sum(t.key not in done for t in tasks)
+    n = min(workers or os.cpu_count() or 1, max(pending, 1))
     client = sweep.connect(scheduler) if scheduler else None
-    where = f"Dask scheduler {scheduler}" if client else f"{workers or os.cpu_count() or 1} local workers"
-    start = len(tasks) - pending
-
+    where = f"the Dask scheduler {scheduler}" if client else f"{n} local worker{'s' if n > 1 else ''}"
+    click.echo(
+        f"{len(tasks)} tasks, {pending} to run on {where}, {len(tasks) - pending} already in {out / sweep.RESULTS}"
+    )
+    stop = Interrupted()
+    bar = CountProgress("sweep")
     try:
-        with LazyProgress(pending, f"sweep on {where}") as advance:
+        with stop, bar:
             rows, ran = sweep.run_sweep(
-                tasks, out, workers or os.cpu_count() or 1, client, progress=lambda d, n: d > start and advance(d)
+                tasks, out, n, client, progress=bar.update, group_done=lambda g, k: bar.note(f"done: {g} ({k} tasks)")
             )
+    except KeyboardInterrupt:
+        left = "" if bar.done is None else f"{bar.done} of {len(tasks)} tasks in {out / sweep.RESULTS}, "
+        click.echo(f"error: stopped: {left}run the same command again to run the rest", err=True)
+        ctx.exit(stop.exit_code)
     finally:
         if client is not None:
             client.close()

@@ -3,12 +3,15 @@ parsers, the default floor, the filter's options, progress bars."""
 
 from __future__ import annotations
 
+import contextlib
 import math
 from importlib import resources
 from pathlib import Path
 
 import click
 from rich.console import Console
+from rich.progress import ProgressColumn
+from rich.text import Text
 
 from floorloc.config import FloorConfig, load_config
 from floorloc.sim import TRAJECTORIES
@@ -227,3 +230,92 @@ def progress_bar(total: int, label: str):
         transient=True,
         disable=not Console(stderr=True).is_terminal,  # a log or a pipe gets no bar (and no empty line)
     )
+
+
+class Interrupted:
+    """While entered, the first Ctrl-C or SIGTERM raises KeyboardInterrupt and later ones are ignored, so
+    that what the command does to stop (cancel, end its workers, close its files) is not itself cut short.
+    ``signum``: the signal that came (None: none).  Outside the main thread it changes nothing."""
+
+    def __init__(self):
+        self.signum, self._previous = None, {}
+
+    def _stop(self, signum, frame):
+        if self.signum is None:
+            self.signum = signum
+            raise KeyboardInterrupt
+
+    def __enter__(self):
+        import signal
+
+        with contextlib.suppress(ValueError):  # not the main thread
+            for s in (signal.SIGINT, signal.SIGTERM):
+                self._previous[s] = signal.signal(s, self._stop)
+        return self
+
+    def __exit__(self, *exc):
+        import signal
+
+        for s, handler in self._previous.items():
+            signal.signal(s, handler)
+        return False
+
+    @property
+    def exit_code(self) -> int:
+        """The shell's status for the signal: 128 + its number (130 for Ctrl-C)."""
+        import signal
+
+        return 128 + (self.signum or signal.SIGINT)
+
+
+class CountProgress:
+    """A bar on stderr of tasks done of a total, with their rate and the time left (on a terminal; nothing
+    elsewhere), and ``note``\\ s: lines on stderr above it.  ``update(done, total)``: the first call sets
+    where it starts."""
+
+    def __init__(self, label: str, unit: str = "tasks"):
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+        self.console = Console(stderr=True)
+        self.done = None
+        self.bar = Progress(
+            TextColumn(label),
+            BarColumn(),
+            MofNCompleteColumn(),
+            _Rate(unit),
+            TimeRemainingColumn(),
+            console=self.console,
+            transient=True,
+            disable=not self.console.is_terminal,  # a log or a pipe gets no bar (and no empty line)
+        )
+        self.task = None
+
+    def __enter__(self):
+        self.bar.__enter__()
+        return self
+
+    def update(self, done: int, total: int) -> None:
+        if self.task is None:
+            self.task = self.bar.add_task("", total=total, completed=done)
+        else:
+            self.bar.update(self.task, completed=done, total=total)
+        self.done = done
+
+    def note(self, text: str) -> None:
+        self.console.print(text, markup=False, highlight=False, soft_wrap=True)
+
+    def __exit__(self, *exc):
+        self.bar.__exit__(*exc)
+        return False
+
+
+class _Rate(ProgressColumn):
+    """A rich column: the task's rate, 'N unit/s'."""
+
+    def __init__(self, unit: str):
+        super().__init__()
+        self.unit = unit
+
+    def render(self, task) -> Text:
+        speed = task.finished_speed or task.speed
+        return Text(f"{speed:.2g} {self.unit}/s" if speed else f"- {self.unit}/s", style="progress.data.speed")
