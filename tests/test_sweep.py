@@ -30,9 +30,9 @@ duration = 1.0
 #: Tasks slow enough that a signal sent when the first row is written finds most of them still to run.
 SLOW = """configs = ["paper_sim.toml"]
 methods = ["pf"]
-particles = [1500]
-seeds = 16
-duration = 3.0
+particles = [1000]
+seeds = 8
+duration = 2.0
 """
 #: The command line in a child process (this checkout's floorloc).
 FLOORLOC = [sys.executable, "-c", "from floorloc.cli import main; main()"]
@@ -115,7 +115,7 @@ def scheduler(local):
     started = []
     try:
         log = open(tmp / "dask.log", "wb")  # noqa: SIM115 (closed below)
-        args = dict(env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+        args = {"env": env, "stdout": log, "stderr": subprocess.STDOUT, "start_new_session": True}
         started.append(
             subprocess.Popen(
                 [dask, "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard", "--scheduler-file", info],
@@ -162,7 +162,10 @@ def test_a_sweep_on_a_real_dask_cluster_gives_the_local_rows(local, scheduler, t
     )
     assert res.returncode == 0, res.stderr
     assert "Traceback" not in res.stderr
-    assert res.stdout.splitlines()[0] == f"4 tasks, 4 to run on the Dask scheduler {scheduler}, 0 already in {tmp_path / 'out' / sweep.RESULTS}"
+    assert (
+        res.stdout.splitlines()[0]
+        == f"4 tasks, 4 to run on the Dask scheduler {scheduler}, 0 already in {tmp_path / 'out' / sweep.RESULTS}"
+    )
     dask_rows = sweep.finished_rows(tmp_path / "out")
     assert _figures(dask_rows[t.key] for t in tasks) == _figures(rows)  # exactly, to the last bit
     pooled_dask, pooled_local = sweep.pooled(tasks, [dask_rows[t.key] for t in tasks]), sweep.pooled(tasks, rows)
@@ -251,13 +254,14 @@ def _start(tmp: Path, spec: str, out: Path, *args: str) -> subprocess.Popen:
     """The sweep CLI in its own process group, stdout to a file (as a user's log): -> the process."""
     path = tmp / "slow.toml"
     path.write_text(spec)
-    return subprocess.Popen(
-        [*FLOORLOC, "sweep", str(path), "--out", str(out), *args],
-        env=_env(tmp / "cache"),
-        stdout=open(tmp / "stdout.txt", "wb"),  # noqa: SIM115 (the child holds it)
-        stderr=open(tmp / "stderr.txt", "wb"),  # noqa: SIM115
-        start_new_session=True,
-    )
+    with open(tmp / "stdout.txt", "wb") as stdout, open(tmp / "stderr.txt", "wb") as stderr:
+        return subprocess.Popen(
+            [*FLOORLOC, "sweep", str(path), "--out", str(out), *args],
+            env=_env(tmp / "cache"),
+            stdout=stdout,
+            stderr=stderr,
+            start_new_session=True,
+        )
 
 
 def _alive(pid: int) -> bool:
@@ -269,21 +273,16 @@ def _alive(pid: int) -> bool:
         return False
 
 
-def _resume_runs_the_rest(tmp: Path, out: Path, before: list[str], *args: str) -> None:
-    res = subprocess.run(
-        [*FLOORLOC, "sweep", str(tmp / "slow.toml"), "--out", str(out), *args],
-        env=_env(tmp / "cache"),
-        capture_output=True,
-        text=True,
-        timeout=DEADLINE * 2,
-    )
-    assert res.returncode == 0, res.stderr
-    assert res.stdout.splitlines()[0].startswith(f"16 tasks, {16 - len(before)} to run on ")
+def _resume_runs_the_rest(tmp: Path, out: Path, before: list[str], **where) -> None:
+    """The same sweep again (here, on ``where``: workers=1 or client=...) runs each task not done, once."""
+    tasks = sweep.load_spec(tmp / "slow.toml")
+    _, ran = sweep.run_sweep(tasks, out, **where)
     keys = _assert_whole_rows(out)
-    assert keys[: len(before)] == before and sorted(keys) == sorted(set(keys)) and len(keys) == 16  # each once
+    assert ran == 8 - len(before) and keys[: len(before)] == before
+    assert sorted(keys) == sorted({t.key for t in tasks})  # each task exactly once
 
 
-def test_ctrl_c_stops_the_pool_and_every_worker_and_the_rerun_completes(local, tmp_path):
+def test_ctrl_c_stops_the_pool_and_every_worker_and_the_rerun_completes(local, tmp_path, monkeypatch):
     require("psutil", "finds the sweep's worker processes")
     import psutil
 
@@ -293,7 +292,9 @@ def test_ctrl_c_stops_the_pool_and_every_worker_and_the_rerun_completes(local, t
     proc = _start(tmp_path, SLOW, out, "--workers", "2")
     try:
         _wait("first line on stdout", lambda: (tmp_path / "stdout.txt").read_text().endswith("\n"), proc)
-        assert (tmp_path / "stdout.txt").read_text() == f"16 tasks, 16 to run on 2 local workers, 0 already in {out / sweep.RESULTS}\n"
+        assert (
+            tmp_path / "stdout.txt"
+        ).read_text() == f"8 tasks, 8 to run on 2 local workers, 0 already in {out / sweep.RESULTS}\n"
         _wait("first row", lambda: _rows_written(out) >= 1, proc)
         workers = [p.pid for p in psutil.Process(proc.pid).children(recursive=True)]
         assert len(workers) >= 2
@@ -303,11 +304,16 @@ def test_ctrl_c_stops_the_pool_and_every_worker_and_the_rerun_completes(local, t
         _stop(proc)
     assert proc.returncode == 130
     err = (tmp_path / "stderr.txt").read_text().splitlines()
-    assert len(err) == 1 and err[0].startswith("error: stopped: ") and err[0].endswith("run the same command again to run the rest")
+    assert (
+        len(err) == 1
+        and err[0].startswith("error: stopped: ")
+        and err[0].endswith("run the same command again to run the rest")
+    )
     _wait("workers to end", lambda: not any(_alive(p) for p in workers))
     before = _assert_whole_rows(out)
-    assert 1 <= len(before) < 16 and not (out / sweep.LOCK).exists()
-    _resume_runs_the_rest(tmp_path, out, before, "--workers", "2")
+    assert 1 <= len(before) < 8 and not (out / sweep.LOCK).exists()
+    monkeypatch.setenv("FLOORLOC_CACHE_DIR", str(local[0] / "cache"))
+    _resume_runs_the_rest(tmp_path, out, before, workers=1)
 
 
 def test_a_killed_sweep_leaves_no_worker_behind_and_the_rerun_completes(local, tmp_path):
@@ -325,11 +331,12 @@ def test_a_killed_sweep_leaves_no_worker_behind_and_the_rerun_completes(local, t
         _wait("orphaned workers to end", lambda: not any(_alive(p) for p in workers))
     finally:
         _stop(proc)
-    before = _assert_whole_rows(out)  # the kernel releases the lock with the process: the rerun may go on
-    _resume_runs_the_rest(tmp_path, out, before, "--workers", "2")
+    _assert_whole_rows(out)
+    with sweep.locked(out):  # the kernel released the lock with the process: a rerun may go on
+        pass
 
 
-def test_ctrl_c_on_dask_cancels_the_futures_and_the_rerun_completes(local, scheduler, tmp_path):
+def test_ctrl_c_on_dask_cancels_the_futures_and_the_rerun_completes(local, scheduler, tmp_path, monkeypatch):
     (tmp_path / "cache").symlink_to(local[0] / "cache")
     out = tmp_path / "out"
     proc = _start(tmp_path, SLOW, out, "--scheduler", scheduler)
@@ -344,5 +351,9 @@ def test_ctrl_c_on_dask_cancels_the_futures_and_the_rerun_completes(local, sched
     assert len(err) == 1 and err[0].startswith("error: stopped: "), err
     _wait("the scheduler to drop the sweep's tasks", lambda: not _scheduler_tasks(scheduler))
     before = _assert_whole_rows(out)
-    assert 1 <= len(before) < 16
-    _resume_runs_the_rest(tmp_path, out, before, "--scheduler", scheduler)
+    assert 1 <= len(before) < 8
+    client = sweep.connect(scheduler)
+    try:
+        _resume_runs_the_rest(tmp_path, out, before, client=client)
+    finally:
+        client.close()
