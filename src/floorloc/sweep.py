@@ -560,18 +560,33 @@ def _on_pool(pending: list[Task], workers: int):
     """On ``workers`` spawned processes (not forked: the parent may run threads, a progress bar's, Dask's)
     that ignore SIGINT (the parent stops them) and end when the parent does."""
     import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures.process import BrokenProcessPool
 
     ctx = multiprocessing.get_context("spawn")
-    with _sigint_ignored():  # a Ctrl-C while they start up reaches no worker (they inherit the ignore)
-        pool = ctx.Pool(workers, initializer=_worker_start, initargs=(os.getpid(),))
+    pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_worker_start, initargs=(os.getpid(),))
+    futures: dict = {}
     try:
-        yield from pool.imap_unordered(run_logged, pending, chunksize=1)
-        pool.close()
+        with _sigint_ignored():  # a Ctrl-C while they start up reaches no worker (they inherit the ignore)
+            futures = {pool.submit(run_logged, t): t for t in pending}
+        for fut in as_completed(futures):
+            try:
+                result = fut.result()
+            except BrokenProcessPool:
+                raise FloorlocError(
+                    "a local worker process ended unexpectedly (killed, or out of memory?); the same command again "
+                    "runs the tasks not done"
+                ) from None
+            yield result
     except BaseException:
-        pool.terminate()
+        for fut in futures:
+            fut.cancel()
+        # the running tasks too: end the workers (Python 3.14 has pool.terminate_workers() for this)
+        for proc in list((getattr(pool, "_processes", None) or {}).values()):
+            proc.terminate()
         raise
     finally:
-        pool.join()
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 @contextlib.contextmanager

@@ -224,7 +224,7 @@ def _scheduler(ctx, param, value):
 @click.option(
     "--workers",
     type=click.IntRange(min=1),
-    help="Local worker processes (default: this machine's cores, at most one a task).",
+    help="Local worker processes (default: the cores this process may use, at most one a task).",
 )
 @click.option(
     "--scheduler", metavar="ADDRESS", callback=_scheduler, help="Run on this Dask scheduler instead (tcp://HOST:8786)."
@@ -246,7 +246,8 @@ def sweep_command(ctx, spec, out, workers, scheduler):
     tasks = sweep.load_spec(spec)  # every task checked: a refused one leaves nothing behind
     done = sweep.finished_rows(out)  # a foreign results.csv is refused before any work
     pending = sum(t.key not in done for t in tasks)
-    n = min(workers or os.cpu_count() or 1, max(pending, 1))
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    n = min(workers or cores, max(pending, 1))
     client = sweep.connect(scheduler) if scheduler else None
     where = f"the Dask scheduler {scheduler}" if client else f"{n} local worker{'s' if n > 1 else ''}"
     click.echo(
