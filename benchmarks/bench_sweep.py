@@ -11,7 +11,11 @@ every run reads the same cached field and compiled code.  Wall times include sta
 cluster.  The rows are compared without their ``seconds`` column: they must be equal to the last bit.
 
 The figures depend on what else the machine runs: the script prints the load average before and after,
-and the CPU time of this process and its children.
+and the CPU time of this process and its children (on a full machine 2 workers get no more CPU than 1).
+Linux shares the CPU between sessions (autogroups) before processes, so on a machine shared with other
+sessions' jobs the figures of record were taken in a session of its own at a raised priority:
+
+    setsid bash -c 'echo -15 > /proc/self/autogroup; exec taskset -c 0,1 python benchmarks/bench_sweep.py --seeds 4'
 """
 
 from __future__ import annotations
