@@ -111,7 +111,7 @@ def test_sensor_columns_in_another_order_are_put_in_config_order(tmp_path):
 def test_missing_file(tmp_path):
     assert one_line_error(read_frames, tmp_path / "run" / "frames.csv") == f"{tmp_path}/run/frames.csv: no such file"
     assert one_line_error(read_tum, tmp_path / "gt.tum").endswith("gt.tum: no such file")
-    assert one_line_error(read_controls, tmp_path).endswith(": is a directory, expected a file")
+    assert one_line_error(read_controls, tmp_path).endswith(": is a directory, expected a CSV file")
 
 
 @pytest.mark.parametrize(

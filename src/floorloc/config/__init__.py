@@ -25,6 +25,7 @@ from pydantic_core import InitErrorDetails, PydanticCustomError
 
 from floorloc.config.messages import choices, fmt, problem_line
 from floorloc.errors import ConfigError, quote
+from floorloc.io.files import read_text
 from floorloc.robot import wheel_loads
 
 EdgeKind = Literal["free", "simply_supported", "clamped"]
@@ -331,18 +332,16 @@ class FloorConfig(_Frozen):
 def read_toml(path: str | Path) -> dict:
     """A TOML file as a dict; ConfigError (one line naming the file) if it is missing, unreadable or not TOML."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8-sig")  # a BOM (Windows editors) is not TOML
-    except FileNotFoundError:
-        raise ConfigError(["no such file"], source=str(path)) from None
-    except IsADirectoryError:
-        raise ConfigError(["is a directory, expected a TOML file"], source=str(path)) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError([f"cannot read ({exc})"], source=str(path)) from None
+    text = read_text(path, _file_error, "a TOML file")  # a device or binary content refused at once; a BOM dropped
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError([f"invalid TOML: {exc}"], source=str(path)) from None
+
+
+def _file_error(message: str) -> ConfigError:
+    """A config file that cannot be read (``message`` names it): one ConfigError line."""
+    return ConfigError([message])
 
 
 def load_config(path: str | Path) -> FloorConfig:

@@ -99,11 +99,10 @@ def read_candidates(path: str | Path, extent) -> np.ndarray:
 
     FloorlocError naming the file and line of a point that is not two numbers or is off the floor.
     """
+    from floorloc.io.files import read_text  # a device or binary content is refused at once
+
     path = Path(path)
-    try:
-        lines = path.read_text(encoding="utf-8").splitlines()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise FloorlocError(f"{path}: cannot read the candidates ({getattr(exc, 'strerror', None) or exc})") from None
+    lines = read_text(path, FloorlocError, "a file of candidate points").splitlines()
     lx, ly = extent
     tol = 1e-9 * max(lx, ly)
     out = []

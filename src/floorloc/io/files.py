@@ -1,5 +1,5 @@
 """The one place floorloc writes a user's files: checks before a command starts, and writes that leave
-either the whole new file or what was there.
+either the whole new file or what was there; and the one reader of a user's text files (``read_text``).
 
 What a target path is decides how it is written:
 
@@ -19,16 +19,22 @@ Folders.  A command that fills a folder (``--out DIR``) creates it, missing pare
 writes one file (``--out FILE``) needs the file's folder to exist, as a shell redirection does: a missing
 folder there is usually a typing mistake, and is reported before any work starts.
 
+Inputs.  A text input (a config, a recording, a TUM file) must be a regular file or a FIFO: a directory, a
+character device (``/dev/zero``, ``/dev/urandom``, a terminal), a block device or a socket is refused before it
+is opened, and content that is not UTF-8 text (a NUL byte, a byte UTF-8 has no use for) is refused at the
+first chunk that holds it, so a stream of binary bytes is never read until memory runs out.
+
 Every failure is a ``FloorlocError`` (or the subclass the caller passes as ``error``) with one line that names
 the path; no ``OSError`` leaves this module.
 
-One module of about 560 lines: the checks before a command starts and the writes themselves share one
-reading of what a target path is (``_plan``) and one wording of why it cannot be written (``_why``); split
-in two, each half would import the other's internals.
+One module of about 690 lines: the checks before a command starts, the writes and the reads share one
+reading of what a path is (``_plan``, ``_not_readable``) and one wording of why it cannot be used (``_why``);
+split in two, each half would import the other's internals.
 """
 
 from __future__ import annotations
 
+import codecs
 import contextlib
 import errno
 import os
@@ -46,9 +52,11 @@ from floorloc.errors import FloorlocError
 
 __all__ = [
     "AppendLog",
+    "check_input_file",
     "check_output_dir",
     "check_output_file",
     "open_append",
+    "read_text",
     "write_text",
     "write_tree",
     "write_with",
@@ -59,6 +67,8 @@ _REPLACE, _STREAM, _FD = "replace", "stream", "fd"
 _FD_DIR = re.compile(r"/proc/(\d+)(?:/task/\d+)?/fd")
 #: Symbolic links followed before a path is refused as a loop (Linux's own limit).
 _MAX_LINKS = 40
+#: Bytes of an input read (and checked to be text) at a time [B].
+_READ_CHUNK = 1 << 20
 
 
 # ----------------------------------------------------------------------------- checks before work
@@ -185,6 +195,105 @@ def _dir_writable(folder: Path) -> bool:
 
 def _label(path, option) -> str:
     return f"{option} {path}" if option else str(path)
+
+
+# ----------------------------------------------------------------------------- reading
+
+
+def check_input_file(
+    path: str | os.PathLike, error: Callable[[str], Exception] = FloorlocError, what: str = "a text file"
+) -> Path:
+    """Refuse, without opening it, an input that is not a file text can be read from.
+
+    path: the input (a symbolic link is followed); what: what it should be, for the message (``a TOML file``);
+    error: the FloorlocError class (or any callable message -> exception) raised with one line naming the path:
+    ``x.toml: no such file``, ``/dev/zero: is a character device, expected a TOML file``.  A regular file or a
+    FIFO (``<(...)`` of a shell) passes; a character device is never opened (opening a serial port can reset
+    a board).  Returns the path.
+    """
+    why = _input_problem(path, what)
+    if why:
+        raise error(f"{os.fspath(path)}: {why}")
+    return Path(path)
+
+
+def _input_problem(path, what: str) -> str | None:
+    try:
+        st = os.stat(path)
+    except (FileNotFoundError, NotADirectoryError):
+        return "no such file"
+    except OSError as exc:
+        return f"cannot read ({exc.strerror or exc})"
+    return _not_readable(st.st_mode, what)
+
+
+def _not_readable(mode: int, what: str) -> str | None:
+    """Why a file of this mode is not an input, or None for a regular file or a FIFO."""
+    if stat.S_ISREG(mode) or stat.S_ISFIFO(mode):
+        return None
+    if stat.S_ISDIR(mode):
+        return f"is a directory, expected {what}"
+    kind = (
+        "a character device"
+        if stat.S_ISCHR(mode)
+        else "a block device"
+        if stat.S_ISBLK(mode)
+        else "a socket"
+        if stat.S_ISSOCK(mode)
+        else "not a regular file"
+    )
+    return f"is {kind}, expected {what}"
+
+
+def read_text(
+    path: str | os.PathLike, error: Callable[[str], Exception] = FloorlocError, what: str = "a text file"
+) -> str:
+    """A text input's contents (UTF-8; a byte-order mark, as Excel and Windows editors write, is dropped).
+
+    What ``check_input_file`` refuses is refused first; the content is read in chunks of ``_READ_CHUNK`` bytes
+    and refused at the first chunk that is not text: a NUL byte (``/dev/zero``, an image, a compressed file)
+    or bytes that are not UTF-8 (``/dev/urandom``), naming the byte's offset.  Every failure is ``error`` with
+    one line naming the path.
+    """
+    src = os.fspath(path)
+    check_input_file(path, error, what)
+    decoder = codecs.getincrementaldecoder("utf-8-sig")()
+    parts: list[str] = []
+    offset = 0
+    try:
+        with open(path, "rb") as fh:
+            why = _not_readable(os.fstat(fh.fileno()).st_mode, what)  # replaced since the check
+            if why:
+                raise error(f"{src}: {why}")
+            while chunk := fh.read(_READ_CHUNK):
+                nul = chunk.find(b"\0")
+                if nul >= 0:
+                    raise error(f"{src}: not text (a NUL byte at byte {offset + nul:,}), expected {what}")
+                try:
+                    parts.append(decoder.decode(chunk))
+                except UnicodeDecodeError as exc:
+                    raise error(f"{src}: not UTF-8 text ({_bad_byte(chunk, exc, offset)}), expected {what}") from None
+                offset += len(chunk)
+            try:
+                parts.append(decoder.decode(b"", final=True))
+            except UnicodeDecodeError:
+                raise error(f"{src}: not UTF-8 text (it ends inside a character), expected {what}") from None
+    except IsADirectoryError:
+        raise error(f"{src}: is a directory, expected {what}") from None
+    except FileNotFoundError:
+        raise error(f"{src}: no such file") from None
+    except OSError as exc:
+        raise error(f"{src}: cannot read ({exc.strerror or exc})") from None
+    return "".join(parts)
+
+
+def _bad_byte(chunk: bytes, exc: UnicodeDecodeError, offset: int) -> str:
+    """'byte 1,234 is 0xff': the first byte a UTF-8 decoder refused in ``chunk``, read from ``offset``.
+
+    The decoder's bytes (``exc.object``) may begin with an unfinished character kept from the chunk before."""
+    data = exc.object
+    at = offset - (len(data) - len(chunk)) + exc.start
+    return f"byte {at:,} is 0x{data[exc.start]:02x}"
 
 
 # ----------------------------------------------------------------------------- what a path is

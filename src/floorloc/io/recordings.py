@@ -26,9 +26,14 @@
 
 Readers validate strictly and raise ``RecordingError`` with one line naming the file, the line and what is
 wrong (``run/frames.csv:14: column 's3': not a number ('abc')``), quoting at most 80 characters of a bad
-value (``errors.quote``).  A UTF-8 byte-order mark (Excel's "CSV UTF-8") is skipped, and so are blank lines.
-A last line cut short by a power loss (no trailing newline, and fewer fields or an unfinished number) is
-dropped with a logged warning: a recording stopped mid-write still reads.  Times must increase strictly.
+value (``errors.quote``).  A file that is not text (a device, binary content) is refused at once
+(``floorloc.io.files.read_text``).  A UTF-8 byte-order mark (Excel's "CSV UTF-8") is skipped, and so are blank
+lines.  A number is ASCII decimal or scientific notation (``-12``, ``0.5``, ``1e-3``; ``inf`` and ``nan`` read,
+then are refused as not finite): ``1_000`` and other digits (Arabic-Indic, full-width), which Python's
+``float`` takes, are refused.  A last line cut short by a power loss (no trailing newline, and fewer fields or
+an unfinished number) is dropped with a logged warning: a recording stopped mid-write still reads.  Times
+must increase strictly and be physical: at most ``MAX_TIME`` s from 0 (seconds since the Unix epoch or since a
+run's start; 1e308 or a clock in ns is refused), so no interval between frames can overflow a filter.
 
 Writers check what the readers check, format the whole file in memory and write it with
 ``floorloc.io.files.write_text``: atomically into place (a reader never sees a partial file, and a failed
@@ -36,7 +41,7 @@ write leaves what was there), through a symbolic link, or streamed to a FIFO or 
 are written as ``repr`` of a Python float (the shortest string that reads back to the same double), so a
 round trip is bit-exact.  Every TUM line, in a file or appended live, is made by ``tum_line``/``tum_lines``.
 
-One module of about 540 lines: the five formats share one strict CSV reader (``_read_csv``, ``_numbers``)
+One module of about 630 lines: the five formats share one strict CSV reader (``_read_csv``, ``_numbers``)
 and its file:line messages; a module per format would each import them from a fifth.
 """
 
@@ -44,13 +49,14 @@ from __future__ import annotations
 
 import logging
 import os
+import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
 from floorloc.errors import RecordingError, quote
+from floorloc.io import files
 from floorloc.io.files import write_text
 from floorloc.robot import wrap_angle
 
@@ -73,6 +79,16 @@ MAX_SAMPLE_AGE = 65.536
 SAMPLE_SLACK = 1e-6
 #: Largest |x|, |y| [m] a trajectory may hold: a kilometre is beyond any hall; 1e308 would overflow the errors.
 MAX_POSITION = 1e3
+#: Largest |t| [s] a recording may hold: the Unix epoch's seconds reach it in the year 2286; a time in ms or ns
+#: since the epoch (1.7e12, 1.7e18) is beyond it, and two times within it never overflow an interval's powers.
+MAX_TIME = 1e10
+#: A number as a recording holds it: ASCII decimal or scientific notation, or the words inf and nan.
+NUMBER = re.compile(r"[ \t]*[+-]?(?:(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?|inf|infinity|nan)[ \t]*", re.I)
+#: What separates a TUM line's numbers: ASCII spaces and tabs (a no-break space is part of a number, and refused).
+_TUM_FIELDS = re.compile(r"[ \t]+")
+#: The characters a row of numbers may hold (checked first, as a whole row; a row with others is checked cell by
+#: cell to name the bad one).
+_ROW_CHARS = re.compile(r"[0-9eE+\-. \t,infatyINFATY]*")
 
 
 @dataclass(frozen=True)
@@ -287,12 +303,12 @@ def read_tum(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
     orientation) or one with a NaN or infinite component is a RecordingError naming the file and line.
     """
     src = str(path)
-    lines, complete = _read_lines(path)
+    lines, complete = _read_lines(path, "a TUM trajectory")
     rows, numbers = [], []
     content = [(i, line) for i, line in enumerate(lines, start=1) if line.strip() and not line.lstrip().startswith("#")]
     names = ("timestamp", "tx", "ty", "tz", "qx", "qy", "qz", "qw")
     for pos, (lineno, line) in enumerate(content):
-        fields = line.split()
+        fields = line.strip(" \t").split() if line.isascii() else _TUM_FIELDS.split(line.strip(" \t"))
         last_cut = pos == len(content) - 1 and not complete
         if len(fields) != len(names):
             if last_cut and len(fields) < len(names):
@@ -428,23 +444,15 @@ def write_waypoints(path: str | os.PathLike, waypoints: np.ndarray) -> None:
 
 
 def read_text(path, error=RecordingError, what: str = "a file") -> str:
-    """A UTF-8 text file's contents; ``error`` (a FloorlocError class) with one line naming the file otherwise."""
-    src = str(path)
-    try:
-        return Path(path).read_text(encoding="utf-8-sig")  # a BOM (Excel's "CSV UTF-8") is not data
-    except FileNotFoundError:
-        raise error(f"{src}: no such file") from None
-    except IsADirectoryError:
-        raise error(f"{src}: is a directory, expected {what}") from None
-    except UnicodeDecodeError:
-        raise error(f"{src}: not UTF-8 text") from None
-    except OSError as exc:
-        raise error(f"{src}: cannot read ({exc.strerror or exc})") from None
+    """A UTF-8 text input's contents (``floorloc.io.files.read_text``: a device or binary content is refused at
+    once); ``error`` (a FloorlocError class) with one line naming the file otherwise."""
+    return files.read_text(path, error, what)
 
 
-def _read_lines(path) -> tuple[list[str], bool]:
-    """The file's lines (without line ends) and whether its last line was complete (ended by a newline)."""
-    text = read_text(path)
+def _read_lines(path, what: str) -> tuple[list[str], bool]:
+    """The file's lines (without line ends) and whether its last line was complete (ended by a newline);
+    what: what the file should be, for the message when it is not text (``a CSV file``)."""
+    text = read_text(path, what=what)
     complete = text.endswith("\n")
     lines = text.split("\n")
     if complete:
@@ -455,7 +463,7 @@ def _read_lines(path) -> tuple[list[str], bool]:
 def _read_csv(path, tolerate_truncation: bool) -> tuple[list[str], list[list[str]], list[int]]:
     """Header names, the data rows' fields and their line numbers; drops a truncated last line."""
     src = str(path)
-    lines, complete = _read_lines(path)
+    lines, complete = _read_lines(path, "a CSV file")
     numbered = [(i, line) for i, line in enumerate(lines, start=1) if line.strip()]
     if not numbered:
         raise RecordingError(f"{src}: empty file, expected a header line")
@@ -490,11 +498,14 @@ def _read_csv(path, tolerate_truncation: bool) -> tuple[list[str], list[list[str
 def _numbers(src, header, rows, lines) -> np.ndarray:
     """rows of strings -> (N, C) floats; one line naming the first bad cell, non-finite ones included."""
     out = np.empty((len(rows), len(header)))
+    row_chars = _ROW_CHARS.fullmatch
     for r, (fields, lineno) in enumerate(zip(rows, lines)):
         try:
+            if not row_chars(",".join(fields)):  # a character no number has: name the cell
+                raise ValueError
             out[r] = [float(f) for f in fields]
         except ValueError:
-            _parse_row(src, lineno, header, fields, False)  # raises naming the column
+            out[r] = _parse_row(src, lineno, header, fields, False)  # raises naming the column
     _check_all_finite(src, header, out, lines)
     return out
 
@@ -503,19 +514,24 @@ def _parse_row(src, lineno, names, fields, last_cut):
     """Fields -> floats, or None for a truncated last line; RecordingError naming a bad column."""
     values = []
     for j, (name, text) in enumerate(zip(names, fields)):
-        try:
+        if _is_number(text):
             values.append(float(text))
-        except ValueError:
-            if last_cut and j == len(fields) - 1:
-                _warn_truncated(src, lineno)
-                return None
-            raise RecordingError(
-                f"{src}:{lineno}: column {quote(name)}: not a number ({quote(text.strip())})"
-            ) from None
+            continue
+        if last_cut and j == len(fields) - 1:
+            _warn_truncated(src, lineno)
+            return None
+        digits = " (ASCII decimal or scientific notation: 1000, 0.5, 1e-3)" if _looks_numeric(text) else ""
+        raise RecordingError(f"{src}:{lineno}: column {quote(name)}: not a number ({quote(text.strip())}){digits}")
     return values
 
 
 def _is_number(text: str) -> bool:
+    """Whether ``text`` is a number as a recording writes one (``NUMBER``): not ``1_000``, not other digits."""
+    return NUMBER.fullmatch(text) is not None
+
+
+def _looks_numeric(text: str) -> bool:
+    """Whether Python's float reads ``text``, though a recording does not (digit separators, other digits)."""
     try:
         float(text)
     except ValueError:
@@ -532,6 +548,14 @@ def _check_all_finite(src, names, data, lines) -> None:
 
 
 def _check_increasing(src, name, t, lines) -> None:
+    """Times that are physical (``MAX_TIME``) and strictly increasing, else one line naming the line and column."""
+    far = np.flatnonzero(np.abs(t) > MAX_TIME)
+    if far.size:  # checked first: the interval between two such times may overflow
+        i = int(far[0])
+        raise RecordingError(
+            f"{src}:{lines[i]}: column {quote(name)}: {float(t[i])!r} s is not a physical time "
+            f"(at most {MAX_TIME:g} s from 0: seconds since the Unix epoch or since the run's start)"
+        )
     bad = np.flatnonzero(np.diff(t) <= 0)
     if bad.size:
         i = int(bad[0]) + 1
@@ -547,6 +571,10 @@ def _times(src, t) -> np.ndarray:
     if t.ndim != 1:
         raise RecordingError(f"{src}: cannot write: t has shape {t.shape}, expected (T,)")
     _check_finite(src, "t", t)
+    far = np.flatnonzero(np.abs(t) > MAX_TIME)
+    if far.size:
+        i = int(far[0])
+        raise RecordingError(f"{src}: cannot write: t at row {i} is {float(t[i])!r} s, more than {MAX_TIME:g} s from 0")
     bad = np.flatnonzero(np.diff(t) <= 0)
     if bad.size:
         i = int(bad[0]) + 1
