@@ -278,3 +278,38 @@ def test_a_recording_at_t_1e308_is_one_line_and_no_numpy_warning(tmp_path, metho
     assert_one_line(res, 1, f"{path}:2: column 't': -1e+308 s is not a physical time")
     assert [str(w.message) for w in caught if issubclass(w.category, RuntimeWarning)] == []
     assert not (tmp_path / "e.tum").exists()
+
+
+# ----------------------------------------------------------------------------- the config
+
+
+def test_an_absurd_plate_size_is_one_line_naming_the_key(tmp_path):
+    text = (EXAMPLES / "paper_sim.toml").read_text()
+    config = tmp_path / "big.toml"
+    config.write_text(text.replace("size = [1.2, 1.2]", "size = [1e300, 1.2]", 1))
+    assert config.read_text() != text
+    res = invoke("floor", config, "--load", "0.5,0.5,10")
+    line = assert_one_line(res, 1, f"{config}: plate.size: each side must be at most 1000 m")
+    assert "same point" not in line
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["floor", "{c}"],  # the command's own check: a --load or a --pose
+        ["floor", "{c}", "--load", "1,2"],  # a bad option value
+        ["floor", "--load", "1,2", "{c}"],  # ... given before CONFIG
+        ["localize", "{c}", "frames.csv"],  # click's missing --out
+        ["record", "{c}", "--out", "rec"],  # click's missing --port
+        ["map", "{c}", "--resolution", "-1"],
+    ],
+)
+def test_a_missing_config_is_named_before_a_usage_error(tmp_path, args):
+    config = tmp_path / "nonexist.toml"
+    res = invoke(*[a.format(c=config) for a in args])
+    assert_one_line(res, 1, f"{config}: no such file")
+    (tmp_path / "dir.toml").mkdir()
+    res = invoke(*[a.format(c=tmp_path / "dir.toml") for a in args])
+    assert_one_line(res, 1, f"{tmp_path / 'dir.toml'}: is a directory, expected a TOML file")
+    res = invoke(*[a.format(c=SIM) for a in args])  # a config that exists: the usage error, as before
+    assert res.exit_code == 2 and res.stderr.startswith("error: ") and "Traceback" not in res.output

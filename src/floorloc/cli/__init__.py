@@ -30,8 +30,51 @@ from floorloc.errors import FloorlocError
 from floorloc.progress import show_on_stderr as show_progress_on_stderr
 
 
+class _Command(click.Command):
+    """A command whose CONFIG file, when it cannot be read, is reported before a usage error.
+
+    click checks a missing or bad option before the command runs, and a command checks its options before it
+    reads CONFIG: ``floorloc floor nonexist.toml`` would say ``--load`` is missing, and a user would add it
+    only to learn that the file does not exist.  On a usage error the CONFIG named on the command line is
+    checked first (``floorloc.io.files.check_input_file``: it exists and is a file text can be read from).
+    """
+
+    def parse_args(self, ctx, args):
+        given = list(args)
+        try:
+            return super().parse_args(ctx, args)
+        except click.UsageError:
+            _check_config(ctx.params.get("config") or self._config_in(ctx, given))
+            raise
+
+    def invoke(self, ctx):
+        try:
+            return super().invoke(ctx)
+        except click.UsageError:
+            _check_config(ctx.params.get("config"))
+            raise
+
+    def _config_in(self, ctx, args):
+        """CONFIG as the command line gives it, when parsing stopped before it was processed; else None."""
+        try:
+            opts, _, _ = self.make_parser(ctx).parse_args(args=list(args))
+        except click.UsageError:
+            return None
+        return opts.get("config")
+
+
+def _check_config(config) -> None:
+    """ConfigError (one line naming the file) when CONFIG is given and cannot be read."""
+    from floorloc.config import check_config_file
+
+    if isinstance(config, str) and config:
+        check_config_file(config)
+
+
 class _Group(click.Group):
     """Turns every failure into ``error: <line>`` on stderr (see the module docstring)."""
+
+    command_class = _Command
 
     def invoke(self, ctx):
         try:

@@ -25,13 +25,16 @@ from pydantic_core import InitErrorDetails, PydanticCustomError
 
 from floorloc.config.messages import choices, fmt, problem_line
 from floorloc.errors import ConfigError, quote
-from floorloc.io.files import read_text
+from floorloc.io.files import check_input_file, read_text
 from floorloc.robot import wheel_loads
 
 EdgeKind = Literal["free", "simply_supported", "clamped"]
 EDGE_NAMES = ("left", "right", "bottom", "top")
 EDGE_KINDS = ("free", "simply_supported", "clamped")
 STRESS_COMPONENTS = ("xx", "yy", "xy")
+#: Longest side of a plate [m]: a kilometre is beyond any hall (a plate of 1e300 m would put every sensor at
+#: one point of its mesh's tolerance).
+MAX_PLATE_SIDE = 1e3
 #: Panel corners (pedestals) one tiled floor may have: a 20 m x 20 m hall has 1,225; 10^6 is ~360 m square.
 MAX_PEDESTALS = 1_000_000
 
@@ -69,6 +72,8 @@ class Plate(_Frozen):
     def _positive_size(cls, v):
         if min(v) <= 0:
             raise ValueError(f"both sides must be > 0 (got {fmt(list(v))})")
+        if max(v) > MAX_PLATE_SIDE:
+            raise ValueError(f"each side must be at most {MAX_PLATE_SIDE:g} m, a kilometre (got {fmt(list(v))})")
         return v
 
     @field_validator("edges", mode="before")
@@ -337,6 +342,12 @@ def read_toml(path: str | Path) -> dict:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError([f"invalid TOML: {exc}"], source=str(path)) from None
+
+
+def check_config_file(path: str | Path) -> None:
+    """ConfigError (one line naming the file) when ``path`` is not a file a TOML file can be read from (it does
+    not exist, is a directory or a device); nothing is read.  A command line checks this first."""
+    check_input_file(path, _file_error, "a TOML file")
 
 
 def _file_error(message: str) -> ConfigError:
