@@ -7,6 +7,7 @@ Device nodes are made here (os.mknod, as root), never the machine's /dev; a full
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import stat
@@ -313,3 +314,243 @@ def test_a_missing_config_is_named_before_a_usage_error(tmp_path, args):
     assert_one_line(res, 1, f"{tmp_path / 'dir.toml'}: is a directory, expected a TOML file")
     res = invoke(*[a.format(c=SIM) for a in args])  # a config that exists: the usage error, as before
     assert res.exit_code == 2 and res.stderr.startswith("error: ") and "Traceback" not in res.output
+
+
+# ----------------------------------------------------------------------------- a full disk under a log
+
+
+def test_a_log_whose_last_line_was_cut_is_cut_back_before_appending(tmp_path, caplog):
+    from floorloc.io.files import open_append
+
+    path = tmp_path / "frames.csv"
+    path.write_bytes(b"t,s1\n0.0,1.0\n0.05,2.")  # a write that did not finish
+    with caplog.at_level("WARNING"), open_append(path, RecordingError) as log:
+        log.write("0.1,3.0\n")
+    assert path.read_bytes() == b"t,s1\n0.0,1.0\n0.1,3.0\n"
+    warned = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
+    assert warned == [
+        f"{path}: its last line was cut short (7 bytes with no newline after them: a write that did not finish): "
+        "dropped before appending"
+    ]
+    path.write_bytes(b"t,s")  # nothing whole at all
+    with open_append(path) as log:
+        assert log.size == 0
+        log.write("t,s1\n")
+    assert path.read_bytes() == b"t,s1\n"
+
+
+def test_a_write_that_fills_the_disk_names_the_file_and_leaves_no_cut_line(tmp_path, monkeypatch):
+    from floorloc.io import files
+
+    path = tmp_path / "live.tum"
+    real_write = os.write
+
+    def full_after_a_part(fd, data):  # the disk fills part-way through the second line
+        if os.fstat(fd).st_size + len(data) > 40:
+            if os.fstat(fd).st_size < 40:
+                return real_write(fd, bytes(data[: 40 - os.fstat(fd).st_size]))
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return real_write(fd, data)
+
+    log = files.open_append(path, RecordingError)
+    log.write("1.0 0.1 0.2 0 0 0 0 1\n")
+    monkeypatch.setattr(files.os, "write", full_after_a_part)
+    with pytest.raises(RecordingError) as err:
+        log.write("2.0 0.1 0.2 0 0 0 0 1\n")
+    log.close()
+    assert str(err.value) == f"{path}: cannot write (No space left on device)"
+    assert path.read_text() == "1.0 0.1 0.2 0 0 0 0 1\n"
+
+
+@ROOT_ONLY
+def test_a_log_on_a_full_device_names_it_once(tmp_path):
+    from floorloc.io.files import open_append
+
+    full = make_device(tmp_path / "full", 1, 7)
+    log = open_append(full, RecordingError)
+    with pytest.raises(RecordingError) as err:
+        log.write("a line\n")
+    log.close()  # nothing buffered: closing raises nothing more
+    assert str(err.value) == f"{full}: cannot write (No space left on device)"
+    assert stat.S_ISCHR(full.lstat().st_mode)
+
+
+def _board_and_calibration(tmp_path):
+    """An empty floor's fake board and its true calibration, saved as cal.toml.  In real time: a board sped up
+    runs its clock ahead of the host's, and a second record into the same folder would start earlier."""
+    from floorloc.bench.calibration import Calibration
+    from floorloc.bench.fakeboard import FakeBoard
+    from floorloc.config import load_config
+    from floorloc.floor import Floor
+
+    cfg = load_config(SIM)
+    fl = Floor(cfg)
+    board = FakeBoard(
+        None,
+        rng=np.random.default_rng(7),
+        n_channels=9,
+        sensor_ids=fl.sensor_ids,
+        speed=1.0,
+        floor=fl,
+        noise_std=fl.noise_std,
+    )
+    truth = board.calibration()["sensors"]
+    cal = Calibration(
+        tuple(cfg.sensor_ids),
+        *(np.array([truth[s][k] for s in cfg.sensor_ids]) for k in ("channel", "offset", "scale")),
+    )
+    cal.save(tmp_path / "cal.toml")
+    return board
+
+
+def test_record_into_a_recording_with_a_cut_row_keeps_it_readable(tmp_path, caplog):
+    from floorloc.bench.acquisition import recording_columns
+
+    rec = tmp_path / "rec"
+    board = _board_and_calibration(tmp_path)
+    common = ["record", SIM, "--port", board.port, "--calibration", tmp_path / "cal.toml", "--out", rec]
+    with board:
+        assert invoke(*common, "--max-frames", "4").exit_code == 0
+        frames = rec / "frames.csv"
+        whole = frames.read_bytes()
+        frames.write_bytes(whole + whole.splitlines(keepends=True)[-1][:17])  # a row cut by a full disk
+        with caplog.at_level("WARNING"):
+            res = invoke(*common, "--max-frames", "3")
+    assert res.exit_code == 0, res.output
+    said = [r.getMessage() for r in caplog.records if "cut short" in r.getMessage()]
+    assert len(said) == 1 and said[0].startswith(f"{frames}: its last line was cut short (17 bytes")
+    got = read_frames(frames, SENSORS, recording_columns(SENSORS))
+    assert len(got.t) == 7 and frames.read_bytes().startswith(whole)
+
+
+# Run in a child process: RLIMIT_FSIZE fails a write past the limit (EFBIG) as a full disk fails it (ENOSPC),
+# part of a line first, without a full disk.  The board runs in the child's own thread.
+_RECORD_UNTIL_FULL = textwrap.dedent(
+    """
+    import resource, sys
+    import numpy as np
+    from click.testing import CliRunner
+    from floorloc.bench.fakeboard import FakeBoard
+    from floorloc.cli import cli
+    from floorloc.floor import Floor
+    from floorloc.config import load_config
+
+    sim, cal, rec, limit = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4])
+    fl = Floor(load_config(sim))
+    fl.field
+    board = FakeBoard(None, rng=np.random.default_rng(7), n_channels=9, sensor_ids=fl.sensor_ids, speed=1.0,
+                      floor=fl, noise_std=fl.noise_std)
+    args = ["record", sim, "--port", board.port, "--calibration", cal, "--out", rec]
+    with board:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, resource.RLIM_INFINITY))
+        full = CliRunner().invoke(cli, [*args, "--max-frames", "400"])
+        resource.setrlimit(resource.RLIMIT_FSIZE, (resource.RLIM_INFINITY, resource.RLIM_INFINITY))
+        with open(rec + "/frames.csv", "rb") as fh:
+            kept = fh.read()
+        more = CliRunner().invoke(cli, [*args, "--max-frames", "3"])
+    print(full.exit_code, more.exit_code, len(kept), kept.endswith(b"\\n"))
+    print(full.stderr + more.stderr, end="")
+    """
+)
+
+
+def test_record_on_a_full_disk_names_the_file_and_the_next_record_appends_whole_rows(tmp_path):
+    from floorloc.bench.acquisition import recording_columns
+
+    _board_and_calibration(tmp_path)
+    rec = tmp_path / "rec"
+    res = subprocess.run(
+        [sys.executable, "-c", _RECORD_UNTIL_FULL, SIM, str(tmp_path / "cal.toml"), str(rec), "12000"],
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
+    codes, *stderr = res.stdout.splitlines()
+    full, more, kept, whole = codes.split()
+    assert (full, more, whole) == ("1", "0", "True") and int(kept) <= 12000, res.stdout + res.stderr[-2000:]
+    errors = [line for line in stderr if line.startswith("error: ")]
+    assert errors == [f"error: {rec / 'frames.csv'}: cannot write (File too large)"]
+    assert not any("cut short" in line for line in stderr)  # the full disk left no cut row to drop
+    frames = rec / "frames.csv"
+    got = read_frames(frames, SENSORS, recording_columns(SENSORS))  # the whole recording reads
+    assert len(got.t) == len(frames.read_text().splitlines()) - 1 > 3 and frames.stat().st_size > int(kept)
+
+
+def test_fake_board_groundtruth_on_a_full_disk_is_one_line(tmp_path):
+    from floorloc.config import load_config
+    from floorloc.floor import Floor
+
+    _ = Floor(load_config(SIM)).field  # into this test's cache: the child loads it, writes no cache file
+    gt = tmp_path / "gt.tum"
+    res = subprocess.run(
+        [sys.executable, "-c", "from floorloc.cli import main; main()", "fake-board", SIM, "--speed", "20"]
+        + ["--groundtruth-out", str(gt)],
+        preexec_fn=lambda: __import__("resource").setrlimit(__import__("resource").RLIMIT_FSIZE, (8192, -1)),
+        stdin=subprocess.DEVNULL,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert res.returncode == 1, res.stderr
+    assert res.stderr == f"error: {gt}: cannot write (File too large)\n"
+    assert gt.read_bytes().endswith(b"\n") and len(read_tum(gt)[0]) > 10
+
+
+# ----------------------------------------------------------------------------- outputs written as one piece
+
+
+def _tracks(tmp_path) -> tuple[Path, Path]:
+    t = (np.arange(40) * 0.05).tolist()
+    lines = [f"{ti!r} {0.3 + 0.01 * k!r} 0.5 0 0 0 0 1\n" for k, ti in enumerate(t)]
+    (tmp_path / "gt.tum").write_text("".join(lines))
+    (tmp_path / "est.tum").write_text("".join(line.replace(" 0.5 ", " 0.501 ") for line in lines))
+    return tmp_path / "gt.tum", tmp_path / "est.tum"
+
+
+def _disk_full_on_fsync(monkeypatch):
+    """Every fsync fails as on a full disk (a file system that allocates late says so there)."""
+    from floorloc.io import files
+
+    def full(fd):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(files.os, "fsync", full)
+
+
+def test_evaluate_plot_on_a_full_disk_leaves_no_folder(tmp_path, monkeypatch):
+    gt, est = _tracks(tmp_path)
+    _disk_full_on_fsync(monkeypatch)
+    res = invoke("evaluate", "--gt", gt, "--est", est, "--plot", tmp_path / "plots")
+    assert_one_line(res, 1, f"{tmp_path / 'plots'}: cannot write (No space left on device)")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["est.tum", "gt.tum"]
+
+
+@ROOT_ONLY
+def test_evaluate_plot_with_a_full_device_in_the_folder_writes_neither_figure(tmp_path):
+    gt, est = _tracks(tmp_path)
+    plots = tmp_path / "plots"
+    plots.mkdir()
+    make_device(plots / "errors.png", 1, 7)
+    res = invoke("evaluate", "--gt", gt, "--est", est, "--plot", plots)
+    assert_one_line(res, 1, f"{plots / 'errors.png'}: cannot write (No space left on device)")
+    assert sorted(p.name for p in plots.iterdir()) == ["errors.png"]
+
+
+MAP = ["--resolution", "0.3", "--headings", "2"]
+
+
+@ROOT_ONLY
+def test_map_json_on_a_full_device_leaves_no_png(tmp_path):
+    full = make_device(tmp_path / "grids.json", 1, 7)
+    res = invoke("map", SIM, *MAP, "--plot", tmp_path / "maps.png", "--json", full)
+    assert_one_line(res, 1, f"{full}: cannot write (No space left on device)")
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name != "cache") == ["grids.json"]
+
+
+def test_map_writes_json_without_a_plot(tmp_path):
+    res = invoke("map", SIM, *MAP, "--json", tmp_path / "grids.json")
+    assert res.exit_code == 0, res.output
+    doc = json.loads((tmp_path / "grids.json").read_text())
+    assert doc["units"]["position"] == "m" and len(doc["position_bound_mean"]) == len(doc["y"]) > 1
+    assert f"grids written to {tmp_path / 'grids.json'}" in res.stdout.replace("\n", "")
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name != "cache") == ["grids.json"]

@@ -13,7 +13,6 @@ from __future__ import annotations
 import itertools
 import json
 import logging
-import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -221,7 +220,9 @@ class FrameLog:
     """A frames.csv that grows a line per frame, flushed as it goes (fsync about once a second).
 
     A new file gets the header; an existing one is appended to if its header is the same, refused
-    otherwise (two layouts in one file would be unreadable).  Columns: t [s since the epoch], each
+    otherwise (two layouts in one file would be unreadable).  A last line cut short (a full disk, a power loss)
+    is dropped before appending, with one warning (``floorloc.io.files.open_append``): left there, it would be
+    a bad line in the middle of the recording.  Columns: t [s since the epoch], each
     sensor [N], then ``recording_columns``, then with ``sample_times`` (a version 2 board) each sensor's sample
     time ``t_<id>`` [s, t's clock] (docs/formats.md).  t comes from ``BoardClock``.
     """
@@ -235,18 +236,17 @@ class FrameLog:
         times = tuple(f"{SAMPLE_PREFIX}{sid}" for sid in sensor_ids) if sample_times else ()
         self.header = ",".join(("t", *sensor_ids, *recording_columns(sensor_ids), *times))
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        existing = self.path.is_file() and self.path.stat().st_size > 0
-        cut = False
-        if existing:
+        if self.path.is_file() and self.path.stat().st_size > 0:
             with open(self.path, "rb") as fh:
-                first = fh.readline().decode("utf-8", "replace").rstrip("\r\n")
-                fh.seek(-1, os.SEEK_END)
-                cut = fh.read(1) != b"\n"
-            if first != self.header:
+                first = fh.readline(len(self.header) + 2)
+            whole = first.endswith(b"\n")  # else the file is one line cut short: a header, if ours
+            first = first.decode("utf-8", "replace").rstrip("\r\n")
+            ours = first == self.header if whole else self.header.startswith(first)
+            if not ours:
                 raise RecordingError(f"{self.path}: exists with other columns; record into a new folder")
-        self._log = open_append(self.path, error=RecordingError)  # flushed per line, fsync about once a second
-        # A line cut by a power loss stays on its own line: start ours on the next one.
-        self._log.write("\n" if cut else "" if existing else self.header + "\n")
+        self._log = open_append(self.path, error=RecordingError)  # written per line, fsync about once a second
+        if not self._log.regular or self._log.size == 0:
+            self._log.write(self.header + "\n")
         self.lines = 0
 
     def append(self, t: float, newtons: np.ndarray, frame, raw: np.ndarray, ages: np.ndarray | None = None) -> None:
@@ -529,14 +529,13 @@ def _open_tum(path):
     from floorloc.io.files import open_append
     from floorloc.io.recordings import TUM_HEADER, read_tum
 
-    new = not Path(path).is_file() or Path(path).stat().st_size == 0
-    if not new:  # poses are appended to a trajectory, never to another kind of file
+    if Path(path).is_file() and Path(path).stat().st_size > 0:  # poses go onto a trajectory, never another file
         try:
             read_tum(path)
         except RecordingError as exc:
             raise RecordingError(f"--out {path}: exists and is not a TUM trajectory ({exc}); give a new file") from None
-    log = open_append(path, error=RecordingError)
-    if new and Path(path).is_file():
+    log = open_append(path, error=RecordingError)  # a last line cut short is dropped first
+    if log.regular and log.size == 0:
         log.write(TUM_HEADER)
     return log
 

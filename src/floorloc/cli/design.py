@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 
 import click
@@ -12,7 +13,7 @@ from floorloc.cli import cli
 from floorloc.cli.options import FILE, FOLDER, POSITIVE
 from floorloc.config import load_config
 from floorloc.errors import FloorlocError
-from floorloc.io.files import check_output_file, write_text
+from floorloc.io.files import check_output_file, write_files, write_text
 
 
 def _floor_with_robot(config: str, robot: str | None):
@@ -44,10 +45,11 @@ def _grid(a: np.ndarray, scale: float = 1.0):
     show_default=True,
     help="Headings per position.",
 )
-@click.option("--plot", type=FILE, required=True, help="Write the two maps to this PNG.")
+@click.option("--plot", type=FILE, help="Write the two maps to this PNG.")
 @click.option("--json", "json_path", type=FILE, help="Write the grids and their units to this JSON file.")
 def map_command(config, robot, resolution, headings, plot, json_path):
-    """Single-frame Cramer-Rao bound and ambiguity of every robot position on the floor in CONFIG."""
+    """Single-frame Cramer-Rao bound and ambiguity of every robot position on the floor in CONFIG: a summary,
+    and the maps as a PNG (--plot) and as grids (--json); the two files are written together or not at all."""
     from floorloc.design.bounds import bound_map
 
     check_output_file(plot, "--plot", inputs=(config,))
@@ -55,9 +57,7 @@ def map_command(config, robot, resolution, headings, plot, json_path):
     cfg, fl = _floor_with_robot(config, robot)
     bmap = bound_map(fl, resolution, headings)
     s = bmap.summary()
-    from floorloc.plots import bound_map_figure
-
-    text = None
+    outputs: dict = {}
     if json_path:
         doc = {
             "config": str(config),
@@ -74,10 +74,14 @@ def map_command(config, robot, resolution, headings, plot, json_path):
             "half_turn_symmetric": bmap.symmetric,
             "twin_chi2_max": None if not bmap.symmetric else float(np.nanmax(bmap.twin)),
         }
-        text = json.dumps(doc, indent=1) + "\n"
-    bound_map_figure(cfg, bmap, plot)
-    if text is not None:
-        write_text(json_path, text)
+        outputs[json_path] = json.dumps(doc, indent=1) + "\n"
+    if plot:
+        from floorloc.plots import bound_map_figure
+
+        png = io.BytesIO()
+        bound_map_figure(cfg, bmap, png)
+        outputs = {plot: png.getvalue(), **outputs}
+    write_files(outputs)  # a full disk leaves neither
     console = Console()
     pm, pw, hm, hw = s["position_mean"], s["position_worst"], s["heading_mean"], s["heading_worst"]
     console.print(f"{cfg.name or config}: {np.isfinite(pm).sum()} positions x {headings} headings")
@@ -94,7 +98,10 @@ def map_command(config, robot, resolution, headings, plot, json_path):
     )
     if bmap.symmetric:
         console.print(f"half-turn twin (same readings by symmetry): chi^2 <= {np.nanmax(bmap.twin):.3g}, left out")
-    console.print(f"maps written to {plot}" + (f", grids to {json_path}" if json_path else ""))
+    written = [f"maps written to {plot}"] if plot else []
+    written += [f"grids written to {json_path}"] if json_path else []
+    if written:
+        console.print(", ".join(written))
 
 
 def _candidates(text: str, extent):

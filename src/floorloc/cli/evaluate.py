@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 import math
 from pathlib import Path
@@ -17,7 +18,7 @@ from floorloc.config import load_config
 from floorloc.errors import FloorlocError
 from floorloc.evaluation.matching import DEFAULT_MAX_DT
 from floorloc.floor import Floor
-from floorloc.io.files import check_output_dir
+from floorloc.io.files import check_output_dir, write_tree
 
 
 @cli.command()
@@ -190,11 +191,10 @@ def _evaluation_plots(t_gt, gt, t_est, est, offset, max_dt, plot_dir: Path, cfg)
     from floorloc import plots
 
     i_ref, i_est = ev.associate(t_gt, t_est, max_dt=max_dt, offset=offset)
-    plot_dir.mkdir(parents=True, exist_ok=True)
-    plots.trajectory_figure(cfg, gt[i_ref], {"estimate": est[i_est]}, plot_dir / "trajectory.png")
-    plots.error_figure(
-        t_gt[i_ref] - t_gt[i_ref][0], {"estimate": ev.position_errors(gt[i_ref], est[i_est])}, plot_dir / "errors.png"
-    )
+    trajectory, errors = io.BytesIO(), io.BytesIO()  # drawn first, then written as one (a full disk leaves neither)
+    plots.trajectory_figure(cfg, gt[i_ref], {"estimate": est[i_est]}, trajectory)
+    plots.error_figure(t_gt[i_ref] - t_gt[i_ref][0], {"estimate": ev.position_errors(gt[i_ref], est[i_est])}, errors)
+    write_tree(plot_dir, {"trajectory.png": trajectory.getvalue(), "errors.png": errors.getvalue()})
 
 
 def _fmt_value(key: str, value) -> str:

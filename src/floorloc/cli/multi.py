@@ -9,6 +9,7 @@ Per-robot options are ``ID=VALUE``, one per robot, the id one of the config's: `
 
 from __future__ import annotations
 
+import io
 import math
 import time
 from collections.abc import Sequence
@@ -285,9 +286,10 @@ def _several_plot(config, truth, estimates, masses, est_masses, offset, matched,
     robot_of = {k: k for k in shown} if matched is None else dict(matched)
     truths = {k: truth[robot_of[k]] for k in shown if k in robot_of}
     mass = {k: (masses.get(robot_of.get(k)), est_masses.get(k)) for k in truths}
-    Path(plot_dir).mkdir(parents=True, exist_ok=True)
     cfg = load_config(config) if config is not None else None
-    plots.multi_robot_figure(cfg, truths, {k: shown[k] for k in truths}, mass, Path(plot_dir) / MULTI_FIGURE)
+    png = io.BytesIO()  # drawn first: a failed write leaves no folder behind
+    plots.multi_robot_figure(cfg, truths, {k: shown[k] for k in truths}, mass, png)
+    write_tree(plot_dir, {MULTI_FIGURE: png.getvalue()})
 
 
 def _print_several(console, summary: dict, est_dir, gt_dir) -> None:

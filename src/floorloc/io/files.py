@@ -27,7 +27,7 @@ first chunk that holds it, so a stream of binary bytes is never read until memor
 Every failure is a ``FloorlocError`` (or the subclass the caller passes as ``error``) with one line that names
 the path; no ``OSError`` leaves this module.
 
-One module of about 690 lines: the checks before a command starts, the writes and the reads share one
+One module of about 790 lines: the checks before a command starts, the writes and the reads share one
 reading of what a path is (``_plan``, ``_not_readable``) and one wording of why it cannot be used (``_why``);
 split in two, each half would import the other's internals.
 """
@@ -37,6 +37,7 @@ from __future__ import annotations
 import codecs
 import contextlib
 import errno
+import logging
 import os
 import re
 import secrets
@@ -57,10 +58,13 @@ __all__ = [
     "check_output_file",
     "open_append",
     "read_text",
+    "write_files",
     "write_text",
     "write_tree",
     "write_with",
 ]
+
+log = logging.getLogger(__name__)
 
 _REPLACE, _STREAM, _FD = "replace", "stream", "fd"
 #: A process's descriptor folder, as realpath gives it (``/proc/self/fd`` -> ``/proc/<pid>/fd``).
@@ -69,6 +73,8 @@ _FD_DIR = re.compile(r"/proc/(\d+)(?:/task/\d+)?/fd")
 _MAX_LINKS = 40
 #: Bytes of an input read (and checked to be text) at a time [B].
 _READ_CHUNK = 1 << 20
+#: Bytes read back from a log's end at a time, looking for the end of its last whole line [B].
+_TAIL_CHUNK = 1 << 16
 
 
 # ----------------------------------------------------------------------------- checks before work
@@ -370,12 +376,17 @@ def _not_writable(mode: int) -> str:
 def _open_stream(kind: str, where: str | int, mode: str, **kw):
     """A file object on a stream target; for one of our descriptors a duplicate (closing it keeps ours)."""
     if kind == _FD:
-        for std in (sys.stdout, sys.stderr):  # what Python buffered goes first, in order
-            with contextlib.suppress(AttributeError, OSError, ValueError):
-                if std is not None and std.fileno() == where:
-                    std.flush()
+        _flush_std(where)
         return os.fdopen(os.dup(where), mode.replace("a", "w"), **kw)  # fdopen neither truncates nor seeks
     return open(where, mode, **kw)
+
+
+def _flush_std(fd: int) -> None:
+    """What Python buffered for stdout or stderr, when that is descriptor ``fd``, goes first, in order."""
+    for std in (sys.stdout, sys.stderr):
+        with contextlib.suppress(AttributeError, OSError, ValueError):
+            if std is not None and std.fileno() == fd:
+                std.flush()
 
 
 # ----------------------------------------------------------------------------- writing
@@ -424,8 +435,8 @@ def write_tree(
     A new folder (missing parents too) is filled under a temporary name beside it and renamed into place:
     it appears whole or not at all.  Into an existing folder every file is first written to a temporary
     name beside its target, and only when all are written are they renamed over the old ones (FIFOs and
-    devices, which cannot be staged, are streamed to last); a failure before that leaves the folder as it
-    was.  Raises ``error`` with one line naming the path.
+    devices, which cannot be staged, are streamed to just before the renames); a failure before that leaves
+    the folder as it was.  Raises ``error`` with one line naming the path.
     """
     folder = Path(folder)
     blobs = {name: data.encode("utf-8") if isinstance(data, str) else bytes(data) for name, data in files.items()}
@@ -460,6 +471,32 @@ def write_tree(
             _rmdir_quietly(d)
         raise
     staged.discard()
+
+
+def write_files(files: Mapping[str | os.PathLike, str | bytes], error: type[FloorlocError] = FloorlocError) -> None:
+    """Write several files, each anywhere (a PNG and a JSON beside it), as one piece as far as a file system allows.
+
+    files: path -> text (UTF-8) or bytes.  Each regular file (or new path) is first written to a temporary file
+    beside it and fsynced; FIFOs and devices, which cannot be staged, are streamed to next; only then are the
+    temporary files renamed into place.  A failure before the renames (a full disk, a device that refuses the
+    data) leaves every regular target as it was and no temporary file.  Raises ``error`` naming the path.
+    """
+    plans = []
+    for path, data in files.items():
+        try:
+            plans.append((os.fspath(path), _plan(Path(path)), data.encode("utf-8") if isinstance(data, str) else data))
+        except _Refused as why:
+            raise error(f"{os.fspath(path)}: {why}") from None
+    staged = _Stage(error)
+    try:
+        for shown, (kind, where), data in plans:
+            if kind != _REPLACE:
+                staged.stream(kind, where, _writer(data), shown)
+            else:
+                staged.add(where, _writer(data), shown)
+        staged.commit()
+    finally:
+        staged.discard()
 
 
 def _write_new_tree(folder: Path, blobs: Mapping[str, bytes], error) -> None:
@@ -548,6 +585,12 @@ class _Stage:
         self.streams.append((kind, where, write, shown))
 
     def commit(self) -> None:
+        """Stream to the FIFOs and devices, then rename every staged file into place.
+
+        Streams first: a device that refuses the data (a full one) leaves the regular targets untouched."""
+        for kind, where, write, shown in self.streams:
+            _stream(kind, where, write, self.error, shown)
+        self.streams = []
         folders = set()
         for tmp, target, shown in self.pending:
             try:
@@ -558,9 +601,6 @@ class _Stage:
         self.pending = []
         for folder in folders:
             _fsync_dir(folder)
-        for kind, where, write, shown in self.streams:
-            _stream(kind, where, write, self.error, shown)
-        self.streams = []
 
     def discard(self) -> None:
         for tmp, _, _ in self.pending:
@@ -612,49 +652,68 @@ def _rmdir_quietly(path: Path) -> None:
 
 
 class AppendLog:
-    """A text file that grows a line at a time, flushed after each write; fsynced about every
-    ``sync_every`` s when it is a regular file (a FIFO or a terminal cannot be fsynced).
+    """A text file that grows a line at a time: each ``write`` goes straight to the file (no buffer), and is
+    fsynced about every ``sync_every`` s when it is a regular file (a FIFO or a terminal cannot be fsynced).
 
     Made by ``open_append``.  ``write(text)``, ``flush()``, ``close()``; a context manager.  An OSError while
-    writing becomes ``error`` with one line naming the path.
+    writing becomes ``error`` with one line naming the path; a regular file is then cut back to the end of the
+    last write that went through whole (``size``), so a full disk leaves no cut line behind.
+    regular: whether the log is a regular file; size: its length [B] after the last whole write (regular only).
     """
 
-    def __init__(self, fh, path: str, regular: bool, error, sync_every: float):
-        self._fh, self.path, self.regular = fh, path, regular
+    def __init__(self, fd: int, path: str, regular: bool, error, sync_every: float):
+        self._fd: int | None = fd
+        self.path, self.regular = path, regular
         self._error, self._sync_every = error, sync_every
+        self.size = os.fstat(fd).st_size if regular else 0
         self._synced = time.monotonic()
 
     @property
     def closed(self) -> bool:
-        return self._fh.closed
+        return self._fd is None
 
     def write(self, text: str) -> None:
+        if self._fd is None:
+            raise self._error(f"{self.path}: cannot write (the log is closed)")
+        data = text.encode("utf-8")
+        rest = memoryview(data)
         try:
-            self._fh.write(text)
-            self._fh.flush()
-            if self.regular and time.monotonic() - self._synced >= self._sync_every:
-                os.fsync(self._fh.fileno())
+            while rest:
+                rest = rest[os.write(self._fd, rest) :]
+        except OSError as exc:
+            self._cut_back()
+            raise self._error(f"{self.path}: cannot write ({exc.strerror or exc})") from None
+        if self.regular:
+            self.size += len(data)
+            if time.monotonic() - self._synced >= self._sync_every:
+                self._sync()
                 self._synced = time.monotonic()
+
+    def _cut_back(self) -> None:
+        """A regular file back to ``size``: the part of a write that went through before the disk filled."""
+        if self.regular and self._fd is not None:
+            with contextlib.suppress(OSError):
+                os.ftruncate(self._fd, self.size)
+
+    def _sync(self) -> None:
+        try:
+            os.fsync(self._fd)
         except OSError as exc:
             raise self._error(f"{self.path}: cannot write ({exc.strerror or exc})") from None
 
     def flush(self) -> None:
-        try:
-            self._fh.flush()
-        except OSError as exc:
-            raise self._error(f"{self.path}: cannot write ({exc.strerror or exc})") from None
+        """Nothing is buffered: each write is already the file's.  Kept for the file-object interface."""
 
     def close(self) -> None:
-        if self._fh.closed:
+        if self._fd is None:
             return
         try:
-            self._fh.flush()
             if self.regular:
-                os.fsync(self._fh.fileno())
-        except OSError as exc:
-            raise self._error(f"{self.path}: cannot write ({exc.strerror or exc})") from None
+                self._sync()
         finally:
-            self._fh.close()
+            fd, self._fd = self._fd, None
+            with contextlib.suppress(OSError):
+                os.close(fd)
 
     def __enter__(self) -> AppendLog:
         return self
@@ -669,7 +728,11 @@ def open_append(
     """Open a log for appending (a recording, a live TUM file): a new file is made, an existing one grows.
 
     A symbolic link is followed (never replaced); a FIFO or device is written to.  The folder must exist.
-    A directory, block device or socket, or an open that fails, raises ``error`` with one line.
+    A regular file whose last line was cut short (no newline at its end: a write stopped by a full disk or
+    a power loss) is first cut back to the end of its last whole line, with one logged warning naming the
+    file and what was dropped: appended to, the cut line would run into the first new one and leave a bad
+    line in the middle of the file.  A directory, block device or socket, or an open that fails, raises
+    ``error`` with one line.
     """
     shown = os.fspath(path)
     try:
@@ -678,10 +741,54 @@ def open_append(
         raise error(f"{shown}: {why}") from None
     try:
         if kind == _REPLACE:
-            fh = open(where, "a", encoding="utf-8", newline="\n")  # noqa: SIM115 (held by the AppendLog)
+            fd = os.open(where, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o666)  # the umask applies
+        elif kind == _FD:
+            _flush_std(where)
+            fd = os.dup(where)  # closing the log keeps our descriptor
         else:
-            fh = _open_stream(kind, where, "a", encoding="utf-8", newline="\n")
+            fd = os.open(where, os.O_WRONLY | os.O_APPEND)
     except OSError as exc:
         folder = os.path.dirname(where) if isinstance(where, str) else ""
         raise error(f"{shown}: cannot open for writing ({_why(exc, folder)})") from None
-    return AppendLog(fh, shown, kind == _REPLACE, error, sync_every)
+    regular = kind == _REPLACE
+    if regular:
+        try:
+            _drop_cut_line(fd, where, shown)
+        except OSError as exc:
+            os.close(fd)
+            raise error(f"{shown}: cannot open for writing ({exc.strerror or exc})") from None
+    return AppendLog(fd, shown, regular, error, sync_every)
+
+
+def _drop_cut_line(fd: int, where: str, shown: str) -> int:
+    """Cut the log ``fd`` (the file ``where``) back to the end of its last whole line; -> bytes dropped.
+
+    The file is read through a descriptor of its own (the log's is write-only); one that cannot be read (a
+    write-only file) is appended to as it is."""
+    end = os.fstat(fd).st_size
+    try:
+        rd = os.open(where, os.O_RDONLY)
+    except OSError:
+        return 0
+    try:
+        pos = end
+        while pos > 0:
+            start = max(0, pos - _TAIL_CHUNK)
+            chunk = os.pread(rd, pos - start, start)
+            newline = chunk.rfind(b"\n")
+            if newline >= 0:
+                pos = start + newline + 1
+                break
+            pos = start
+    finally:
+        os.close(rd)
+    dropped = end - pos
+    if dropped:
+        os.ftruncate(fd, pos)
+        log.warning(
+            "%s: its last line was cut short (%s bytes with no newline after them: a write that did not finish): "
+            "dropped before appending",
+            shown,
+            f"{dropped:,}",
+        )
+    return dropped

@@ -168,6 +168,8 @@ class FakeBoard:
             self._thread.join(timeout=10)
         with self._lock:
             self._port.remove()
+        if isinstance(self.error, FloorlocError):
+            raise self.error
         if self.error is not None:
             raise FloorlocError(f"the fake board failed: {self.error!r}") from self.error
 
@@ -376,6 +378,8 @@ class FakeBoard:
                     continue
                 with contextlib.suppress(OSError, ValueError):  # unplugged meanwhile
                     select.select([master], [master] if pending else [], [], wait)
+        except FloorlocError as exc:  # one it can name (--groundtruth-out on a full disk): close() says it
+            self.error = exc
         except BaseException as exc:
             log.exception("fake board thread failed")
             self.error = exc

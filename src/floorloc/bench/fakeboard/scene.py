@@ -136,9 +136,8 @@ class TruthLog:
         from floorloc.io.recordings import TUM_HEADER
 
         self.path, self.scene = Path(path), scene
-        new = not self.path.is_file() or self.path.stat().st_size == 0
-        self._file = open_append(self.path)
-        if new:
+        self._file = open_append(self.path)  # a last line cut short (a full disk) is dropped first
+        if not self._file.regular or self._file.size == 0:
             self._file.write(TUM_HEADER)
         self.lines = 0
 
