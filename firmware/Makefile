@@ -1,9 +1,12 @@
 # Build floorloc_hx711.ino for the Arduino Uno (ATmega328P, 16 MHz) with avr-gcc and the Arduino core from
 # Debian's arduino-core-avr, the same flags as the Arduino IDE (platform.txt), and print flash and RAM use.
 #
-#   make -C firmware                      build/floorloc_hx711.{elf,hex}, 4 channels (D2/D3 ... D8/D9)
-#   make -C firmware CHANNELS=16          the same code with 16 channels (a size figure: see below)
+#   make -C firmware                      build/floorloc_hx711-4ch.{elf,hex}, 4 channels (D2/D3 ... D8/D9)
+#   make -C firmware CHANNELS=16          build/floorloc_hx711-16ch.{elf,hex}, 16 channels (a size figure: see below)
 #   make -C firmware BUILD=/some/dir      build elsewhere
+#
+# Each channel count has its own image, named by its count: building one never replaces another's (the core,
+# which does not depend on the count, is shared).
 #   make -C firmware host-test            the sketch's logic natively with g++, Arduino calls mocked
 #   make -C firmware simavr-harness       the emulated-Uno harness (test/uno_hx711.c, libsimavr)
 #
@@ -53,11 +56,13 @@ CORE_CXX := $(filter-out %/WString.cpp,$(wildcard $(CORE_DIR)/*.cpp))
 CORE_S := $(wildcard $(CORE_DIR)/*.S)
 CORE_OBJ := $(patsubst $(CORE_DIR)/%,$(BUILD)/core/%.o,$(CORE_C) $(CORE_CXX) $(CORE_S))
 
-ELF := $(BUILD)/$(NAME).elf
-HEX := $(BUILD)/$(NAME).hex
+IMAGE := $(NAME)-$(CHANNELS)ch
+ELF := $(BUILD)/$(IMAGE).elf
+HEX := $(BUILD)/$(IMAGE).hex
 
-.PHONY: all size clean host-test simavr-harness check-tools FORCE
+.PHONY: all size clean host-test simavr-harness check-tools
 all: $(HEX) size
+	@echo "image: $(HEX)"
 
 check-tools:
 	@command -v $(CC) >/dev/null || { echo "avr-gcc not found: sudo apt-get install gcc-avr avr-libc" >&2; exit 1; }
@@ -84,15 +89,10 @@ $(BUILD)/$(NAME).cpp: $(SKETCH)
 	@mkdir -p $(BUILD)
 	{ echo '#include <Arduino.h>'; echo '#line 1 "$(abspath $(SKETCH))"'; cat $<; } > $@
 
-# $(BUILD)/channels holds the channel count of the last build: switching CHANNELS rebuilds the sketch (not the core).
-$(BUILD)/channels: FORCE
-	@mkdir -p $(BUILD)
-	@echo $(CHANNELS) | cmp -s - $@ || echo $(CHANNELS) > $@
-
-$(BUILD)/$(NAME).$(CHANNELS).o: $(BUILD)/$(NAME).cpp $(BUILD)/channels
+$(BUILD)/$(IMAGE).o: $(BUILD)/$(NAME).cpp
 	$(CXX) $(CPPFLAGS) $(CXXFLAGS) $(PIN_FLAGS) $< -o $@
 
-$(ELF): $(BUILD)/$(NAME).$(CHANNELS).o $(BUILD)/core.a $(BUILD)/channels
+$(ELF): $(BUILD)/$(IMAGE).o $(BUILD)/core.a
 	$(CC) $(LDFLAGS) -o $@ $< $(BUILD)/core.a -lm
 
 $(HEX): $(ELF)

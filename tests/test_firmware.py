@@ -27,8 +27,10 @@ FIRMWARE = ROOT / "firmware"
 CORE = "/usr/share/arduino/hardware/arduino/avr/cores/arduino/Arduino.h"
 SIMAVR = "/usr/include/simavr/sim_avr.h"
 INSTALL = "sudo apt-get install gcc-avr avr-libc arduino-core-avr simavr libsimavr-dev"
-TIMEOUT = 10.0  # [s] the most any single wait may take before a test fails
+TIMEOUT = 30.0  # [s] of host time: the most any single wait may take before a test fails (a bound, not a pace)
+STOPPED_MS = 600  # [ms] of board time the commands test keeps the board stopped
 N = 4
+IMAGE = f"floorloc_hx711-{N}ch"  # the Makefile names each channel count's image by its count
 FLASH_MAX, RAM_MAX = 32256, 2048
 
 require_tools(INSTALL, "make", "cc", "g++", "avr-gcc", "avr-g++", "avr-objcopy", "avr-size", CORE, SIMAVR)
@@ -75,7 +77,7 @@ class Uno:
         path = tmp_path / "load.txt"
         path.write_text(text)
         self.proc = subprocess.Popen(
-            [str(build / "uno_hx711"), str(build / "floorloc_hx711.elf"), str(path)],
+            [str(build / "uno_hx711"), str(build / f"{IMAGE}.elf"), str(path)],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
@@ -142,15 +144,20 @@ def read(reader, n):
     return out
 
 
-def test_firmware_builds_for_the_uno_within_its_limits(built, tmp_path):
+def test_firmware_builds_for_the_uno_within_its_limits(built):
     m = _SIZE.search(built[1])
     assert m, built[1]
     channels, flash, flash_pct, ram, ram_pct = int(m[1]), int(m[2]), float(m[3]), int(m[4]), float(m[5])
     assert channels == N and flash <= 0.75 * FLASH_MAX and ram <= 0.75 * RAM_MAX
     assert abs(flash_pct - 100 * flash / FLASH_MAX) < 0.06 and abs(ram_pct - 100 * ram / RAM_MAX) < 0.06
-    assert (built[0] / "floorloc_hx711.hex").read_text().startswith(":")
-    m16 = _SIZE.search(make(tmp_path / "b16", "CHANNELS=16"))
-    assert m16 and int(m16[1]) == 16
+    image = {ext: (built[0] / f"{IMAGE}.{ext}").read_bytes() for ext in ("elf", "hex")}
+    assert image["hex"].startswith(b":") and f"image: {built[0] / IMAGE}.hex" in built[1]
+    # 16 channels into the same folder: an image of its own, the 4-channel one (the one to flash) untouched.
+    out16 = make(built[0], "CHANNELS=16")
+    m16 = _SIZE.search(out16)
+    assert m16 and int(m16[1]) == 16 and f"image: {built[0]}/floorloc_hx711-16ch.hex" in out16
+    assert {ext: (built[0] / f"{IMAGE}.{ext}").read_bytes() for ext in ("elf", "hex")} == image
+    assert (built[0] / "floorloc_hx711-16ch.hex").read_bytes() != image["hex"]
     # 12 more channels: 12 x (4 + 1 + 4 + 1 + 4 + 1) bytes of state and buffers, the tare sums included.
     assert int(m16[4]) > ram and int(m16[4]) <= RAM_MAX and int(m16[2]) <= FLASH_MAX
 
@@ -203,8 +210,8 @@ def test_firmware_streams_frames_on_the_emulated_uno(uno, reader):
 @pytest.mark.parametrize("uno", [script(stop=False)], indirect=True)
 def test_firmware_commands_and_reset_on_the_emulated_uno(uno, reader):
     read(reader, 5)
-    assert reader.identify() == IdentMsg("floorloc-hx711", 2, N, 80)
-    offsets = reader.tare()
+    assert reader.identify(timeout=TIMEOUT, resend=TIMEOUT) == IdentMsg("floorloc-hx711", 2, N, 80)
+    offsets = reader.tare(timeout=TIMEOUT)
     assert offsets.shape == (N,) and offsets.dtype == np.int64
     for c, (level, noise) in LEVELS.items():
         assert abs(offsets[c] - min(level, COUNT_MAX)) <= noise / 4  # ~80 conversions averaged
@@ -216,17 +223,24 @@ def test_firmware_commands_and_reset_on_the_emulated_uno(uno, reader):
     last = frames[-1]
     deadline = time.monotonic() + TIMEOUT
     while reader.stats.board_errors == 0:
-        assert time.monotonic() < deadline
+        assert time.monotonic() < deadline, f"no answer to FOO within {TIMEOUT} s"
         last = reader.read_frame(timeout=0.05) or last
     assert [t for _, t in reader.board_errors] == ["unknown command FOO"]
-    while (f := reader.read_frame(timeout=0.5)) is not None:  # what was sent before STOP
+    # The board answers in order (ack STOP, then the error): every frame sent before STOP is already queued.
+    while (f := reader.read_frame(timeout=0)) is not None:
         last = f
     acks = [m.command for m in reader._replies if isinstance(m, AckMsg)]
     assert acks[-2:] == ["TARE", "STOP"]
+    # Stopped for STOPPED_MS of the board's own clock (the emulator's cycle count), however fast the host runs it.
+    stopped_at, _ = uno.stats()
+    while (now := uno.stats()[0]) < stopped_at + STOPPED_MS:
+        assert time.monotonic() < deadline + TIMEOUT, f"the board's clock stood at {now} ms"
+        time.sleep(0.01)
+    assert reader.latest(timeout=0) is None and reader.stats.board_errors == 1  # nothing came while stopped
     reader.send_command("START")
     resumed = read(reader, 5)
     assert resumed[0].seq == last.seq + 1 and reader.stats.dropped == 0  # seq did not advance while stopped
-    assert resumed[0].board_ms - last.board_ms >= 500  # the board did run meanwhile
+    assert resumed[0].board_ms - last.board_ms >= STOPPED_MS  # millis() ran on meanwhile
 
     uno.send("reset")  # the ATmega328P resets mid-stream: B line, seq and millis() from 0
     frames = []
