@@ -37,9 +37,15 @@ GARBAGE = [
     b"[1, 2, 3]",
     b'{"t": NaN, "v": 0, "omega": 0}',
 ]
-FRAMES = 80  # poses live prints (4 s)
-STOP_AFTER = 40  # the robot stops sending once this many estimates have come back
+FRAMES = 80  # poses live prints (4 s of frames it takes; more of the board's when it skips some)
+STOP_AFTER = 30  # the robot stops sending once this many estimates have come back
 PARTICLES = 2000
+#: [s] the board's run: live joins it whenever it has started (how soon is the host's pace: 23 s on 2 cores
+#: with a load of 10), and the run must not loop back to its start under live.
+DURATION = 120
+#: [s of board time] how far ahead of the board's clock (its ground-truth file) the robot sends each command:
+#: every frame's command is there before the board makes the frame, however slowly the host runs live.
+LEAD = 1.0
 
 
 def free_udp_port() -> int:
@@ -67,10 +73,35 @@ def test_udp_urls_and_malformed_commands():
         rx.close()
 
 
+class BoardClock:
+    """The fake board's own clock, read from the ground-truth TUM file it appends a line to per frame:
+    ``epoch`` (the Unix stamp of its frame 0) and ``now()``, the board time [s] of its newest frame (None
+    before the first)."""
+
+    def __init__(self, path):
+        self.path, self._offset, self._last, self.epoch = path, 0, None, None
+
+    def now(self) -> float | None:
+        if self.path.exists():
+            with open(self.path, "rb") as fh:
+                fh.seek(self._offset)
+                new = fh.read()
+            lines = new.split(b"\n")[:-1]  # whole lines only: the board may be writing the next one
+            self._offset += sum(len(ln) + 1 for ln in lines)
+            stamps = [float(ln.split()[0]) for ln in lines if ln and not ln.startswith(b"#")]
+            if stamps:
+                self.epoch = stamps[0] if self.epoch is None else self.epoch
+                self._last = stamps[-1] - self.epoch
+        return self._last
+
+
 def test_live_takes_commands_over_udp_and_every_estimate_goes_out(tmp_path):
+    from floorloc.hx711 import FRAME_PERIOD
+    from floorloc.localization import FIRST_STRETCH
+
     with_mcap = all(importlib.util.find_spec(m) for m in ("foxglove", "mcap"))  # the [test] extra
     board = subprocess.Popen(
-        [*CLI, "fake-board", SIM, "--duration", "8", "--seed", "4", "--no-stdin-events"]
+        [*CLI, "fake-board", SIM, "--duration", str(DURATION), "--seed", "4", "--no-stdin-events"]
         + ["--calibration-out", tmp_path / "cal.toml", "--truth-out", tmp_path / "truth"]
         + ["--groundtruth-out", tmp_path / "gt.tum"],
         stdout=subprocess.PIPE,
@@ -93,29 +124,32 @@ def test_live_takes_commands_over_udp_and_every_estimate_goes_out(tmp_path):
             except TimeoutError:
                 continue
 
+    clock = BoardClock(tmp_path / "gt.tum")
+
     def robot():
-        """The robot's commands, stamped in the recordings' time (the board's first frame + board time)."""
+        """The robot's commands, stamped in the recordings' time (the board's frame 0 + board time), each sent
+        LEAD ahead of the board's own clock (not the host's)."""
         t_u, u = read_controls(tmp_path / "truth" / "controls.csv")
-        while not (tmp_path / "gt.tum").exists() or len(read_tum(tmp_path / "gt.tum")[0]) == 0:
+        while clock.now() is None and not done.is_set():
             time.sleep(0.01)
-        epoch = read_tum(tmp_path / "gt.tum")[0][0] - t_u[0]
+        epoch = clock.epoch - t_u[0]
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
             for g in GARBAGE:
                 s.sendto(g, ("127.0.0.1", controls_port))
             for t, (v, w) in zip(t_u, u):
+                while not done.is_set() and len(published) < STOP_AFTER and clock.now() < t - t_u[0] - LEAD:
+                    time.sleep(0.005)
                 if len(published) >= STOP_AFTER or done.is_set():
                     return
-                while time.time() < epoch + t - 0.1:  # sent a little ahead of the frame it drives
-                    time.sleep(0.005)
                 s.sendto(json.dumps({"t": epoch + t, "v": v, "omega": w}).encode(), ("127.0.0.1", controls_port))
-                last_sent[0] = t
+                last_sent[0] = t - t_u[0]
 
     async def tab(url):
         got = []
         async with connect(url) as ws:
             try:
                 while True:
-                    m = await asyncio.wait_for(ws.recv(), 20)
+                    m = await asyncio.wait_for(ws.recv(), 60)
                     if isinstance(m, bytes):
                         got.append(decode_frame(m)[0])
             except Exception:  # the server closes when live ends
@@ -143,26 +177,39 @@ def test_live_takes_commands_over_udp_and_every_estimate_goes_out(tmp_path):
         for th in threads:
             th.start()
         frames = asyncio.run(tab(line.split()[1].replace("http", "ws") + "ws"))
-        out, err = live.communicate(timeout=60)
-        time.sleep(0.2)
+        out, err = live.communicate(timeout=120)
     finally:
         done.set()
         board.terminate()
         board.wait(timeout=10)
         for th in threads:
             th.join(timeout=5)
+        listener.setblocking(False)  # what live sent before it ended is in the socket's buffer: take it all
+        while True:
+            try:
+                published.append(json.loads(listener.recv(65_507)))
+            except BlockingIOError:
+                break
         listener.close()
     assert live.returncode == 0, err
     poses = [json.loads(ln) for ln in out.splitlines()]
     assert len(poses) == FRAMES
     modes = [p["controls"] for p in poses]
-    t_gt, gt = read_tum(tmp_path / "gt.tum")
     t_est = np.array([p["t"] for p in poses])
-    board_t = t_est - t_gt[0]
-    known, stopped = board_t < last_sent[0] - 0.05, board_t > last_sent[0] + STALE + 0.05
-    assert known.sum() >= 30 and stopped.sum() >= 20, (known.sum(), stopped.sum())
+    # Which of the board's frames live took (it skips to the newest when it falls behind), on the board's clock.
+    seq = np.array([p["seq"] for p in poses])
+    skipped = np.array([p["skipped"] for p in poses])
+    assert np.all(np.diff(seq) == 1 + skipped[1:]), "seq and skipped disagree"
+    board_t = seq * FRAME_PERIOD
+    t_u, u_run = read_controls(tmp_path / "truth" / "controls.csv")
+    assert board_t[-1] < DURATION - 1, f"live began at {board_t[0]:.1f} s of the board's {DURATION} s run"
+    # Each command went out LEAD before its frame was made: the frames up to the last one sent drive the filter,
+    # those past it (by STALE and a frame) do not.  The modes are what live says it ran.
+    known, stopped = board_t <= last_sent[0], board_t > last_sent[0] + STALE + FRAME_PERIOD
+    assert known.sum() >= STOP_AFTER and stopped.sum() >= 10, (known.sum(), stopped.sum(), skipped.sum())
     assert all(m == "known" for m, k in zip(modes, known) if k)  # the commands drive the filter ...
     assert all(m == "none" for m, k in zip(modes, stopped) if k)  # ... till they stop
+    assert modes == sorted(modes, key=lambda m: m != "known")  # known, then none: one switch
     assert f", {len(GARBAGE)} malformed datagrams ignored" in err
     # Every estimate out over UDP, as printed, with its covariance and the mode.
     assert len(published) == FRAMES and [m["t"] for m in published] == [p["t"] for p in poses]
@@ -171,20 +218,36 @@ def test_live_takes_commands_over_udp_and_every_estimate_goes_out(tmp_path):
     assert [h["k"] for h in frames] == list(range(FRAMES)) and [h["t"] for h in frames] == list(t_est)
     assert frames[0]["reset"] and frames[-1]["status"]["mode"] == "live" and frames[-1]["n"] == PARTICLES
     assert [h["status"]["controls"] for h in frames] == modes and frames[-1]["status"]["malformed"] == len(GARBAGE)
-    # As accurate in known mode as offline localize with the same commands over the same stretch.
-    est = np.array([[p["x"], p["y"]] for p in poses])
-    true_xy = np.column_stack([np.interp(t_est, t_gt, gt[:, 0]), np.interp(t_est, t_gt, gt[:, 1])])
-    live_rmse = float(np.sqrt(np.mean(np.sum((est[known] - true_xy[known]) ** 2, axis=1))))
+    # As accurate in known mode as offline localize given the same frames with the same commands: the board's
+    # frame k is the run's row k; live's warm-up (the first second, read in order) is the frames just before
+    # its first pose's.  Both scored against the run's truth on the frames live posed in known mode.
     cfg = load_config(SIM)
     rec = read_frames(tmp_path / "truth" / "frames.csv", sensor_ids=cfg.sensor_ids)
-    n = int(np.searchsorted(rec.t, board_t[known][-1], side="right"))
-    u = controls_for_frames(rec.t[:n], *read_controls(tmp_path / "truth" / "controls.csv"))
-    off = localize(Floor(cfg), rec.t[:n], rec.readings[:n], u, seed=0, options=Options(particles=PARTICLES))
-    t_true, p_true = read_tum(tmp_path / "truth" / "groundtruth.tum")
-    span = off.t >= board_t[known][0]
-    off_rmse = float(np.sqrt(np.mean(np.sum((off.poses[span, :2] - p_true[:n][span, :2]) ** 2, axis=1))))
-    print(f"live known-controls RMSE {live_rmse * 1e3:.3f} mm, offline {off_rmse * 1e3:.3f} mm")
-    assert live_rmse < 1.5 * off_rmse + 0.1e-3
+    _, p_true = read_tum(tmp_path / "truth" / "groundtruth.tum")
+    warm_up = int(round(FIRST_STRETCH / FRAME_PERIOD)) + 1
+    first = seq[0] - skipped[0] - warm_up
+    rows = np.concatenate([np.arange(first, first + warm_up), seq[known]])
+    off = localize(
+        Floor(cfg),
+        rec.t[rows],
+        rec.readings[rows],
+        controls_for_frames(rec.t[rows], t_u, u_run),
+        seed=0,
+        options=Options(particles=PARTICLES),
+    )
+    est = np.array([[p["x"], p["y"]] for p in poses])[known]
+    live_err = np.hypot(*(est - p_true[seq[known], :2]).T)
+    off_err = np.hypot(*(off.poses[warm_up:, :2] - p_true[seq[known], :2]).T)
+    live_rmse, off_rmse = (float(np.sqrt(np.mean(e**2))) for e in (live_err, off_err))
+    live_median, off_median = float(np.median(live_err)), float(np.median(off_err))
+    print(
+        f"live known-controls median error {live_median * 1e3:.3f} mm (RMSE {live_rmse * 1e3:.3f}), offline "
+        f"{off_median * 1e3:.3f} mm ({off_rmse * 1e3:.3f}) on the same {known.sum()} frames (board "
+        f"{board_t[0]:.2f}-{board_t[-1]:.2f} s, {skipped.sum()} skipped, {skipped[0]} before the first pose)"
+    )
+    # The median: a long skip (a host that stalled live) costs both filters the same few poses, by chance
+    # more to one than to the other.
+    assert live_median < 1.5 * off_median + 0.1e-3
     if with_mcap:  # the same estimates in the file, with the board's raw counts
         from mcap.reader import make_reader
 

@@ -368,9 +368,10 @@ def live(
     anything is emitted or written: OffFloorError when most of its readings cannot carry the robot
     (``localization.check_load``) or, once localized, every estimate in it is off the floor
     (``localization.FloorWatch``).  Its poses are not emitted.
-    emit(pose) gets one dict per frame after that: t [s since the epoch, on the board's clock], x, y [m],
-    theta [rad], std_xy [m], std_theta [rad], latency [s] from the frame's arrival to its pose, skipped frames
-    before it, status (the frame's ``Status``), on_floor (the estimate lies on the plate).
+    emit(pose) gets one dict per frame after that: t [s since the epoch, on the board's clock], seq (the board's
+    number of the frame: with skipped, which frames the filter took), x, y [m], theta [rad], std_xy [m],
+    std_theta [rad], latency [s] from the frame's arrival to its pose, skipped frames before it, status (the
+    frame's ``Status``), on_floor (the estimate lies on the plate).
     tum_path: each pose is also appended to this TUM file as it comes.  status(dict) about every
     ``status_every`` s: rate [Hz], latency [s], dropped, skipped, corrupted, off_floor (poses so far), the last
     pose.  No controls: the robot tells nothing, so the no-controls motion model runs.  A version 2 board's
@@ -470,6 +471,7 @@ def live(
             cov = e.cov
             pose_msg = {
                 "t": t,
+                "seq": int(frame.seq),
                 "x": float(mean[0]),
                 "y": float(mean[1]),
                 "theta": float(mean[2]),
