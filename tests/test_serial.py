@@ -327,7 +327,8 @@ def test_identify_tare_and_commands(board, reader):
         assert time.monotonic() < deadline
         reader.read_frame(timeout=0.05)
     assert reader.board_errors[-1][1] == "unknown command FOO"
-    while reader.read_frame(timeout=0.3) is not None:  # what was sent before STOP
+    # The board answers in order (ack STOP, then the error): every frame sent before STOP is already queued.
+    while reader.read_frame(timeout=0) is not None:
         pass
     assert not board.streaming
     last = board.seq
@@ -382,7 +383,10 @@ def test_run_source_and_stop():
 def test_wrong_channel_count_is_counted(board):
     with FrameReader(board.port, n_channels=3, frame_timeout=TIMEOUT) as reader:
         board.start()
-        assert reader.read_frame(timeout=0.3) is None
+        deadline = time.monotonic() + TIMEOUT
+        while reader.stats.corrupted <= 10:  # lines, however slowly the host lets the board make them
+            assert time.monotonic() < deadline, reader.stats
+            assert reader.read_frame(timeout=0.05) is None
         s = reader.stats
         assert s.frames == 0 and s.corrupted > 10 and set(s.corrupt_reasons) == {"channel count changed"}
 
