@@ -27,6 +27,7 @@ import click
 
 from floorloc import __version__
 from floorloc.errors import FloorlocError
+from floorloc.interrupts import EXIT_TERMINATED, terminated
 from floorloc.progress import show_on_stderr as show_progress_on_stderr
 
 
@@ -62,9 +63,13 @@ class _Group(click.Group):
             message = " ".join(exc.format_message().split())
             click.echo(f"error: {message}", err=True)
             code = exc.exit_code
-        except click.Abort:
-            click.echo("error: aborted", err=True)
-            code = 1
+        except click.Abort as exc:
+            if terminated(exc):  # SIGTERM where a command turns it into an exception (floorloc.interrupts)
+                click.echo("error: stopped by SIGTERM", err=True)
+                code = EXIT_TERMINATED
+            else:
+                click.echo("error: aborted", err=True)
+                code = 1
         else:
             code = rv if isinstance(rv, int) else 0
         sys.exit(code)

@@ -14,6 +14,7 @@ from floorloc.cli.options import FILE, FOLDER, POSITIVE, FiniteRange, filter_opt
 from floorloc.cli.view import foxglove_options, link_options, live_outputs, mcap_option, view_options
 from floorloc.config import load_config
 from floorloc.floor import Floor
+from floorloc.interrupts import handled
 from floorloc.io.files import check_output_dir, check_output_file
 
 
@@ -208,7 +209,7 @@ def live(
     config = _bench_config(config, config_option, "live")
     cfg = load_config(config)
     check_output_file(out, "--out", inputs=(config, calibration_path))
-    check_output_file(view["mcap"], "--mcap", inputs=(config, calibration_path, out))
+    check_output_file(view["mcap"], "--mcap", inputs=(config, calibration_path, out), outputs={"--out": out})
     cal = _calibration(calibration_path, cfg)
     fl = Floor(cfg)
     err = Console(stderr=True)
@@ -228,7 +229,9 @@ def live(
         )
 
     opts = filter_options(particles=particles, latency=latency, drift=drift)
-    with live_outputs(fl, view) as hooks:  # --view, --mcap, --foxglove, --controls, --publish: before the field
+    # SIGTERM ends a session as Ctrl-C does (the files finished); --view, --mcap, --foxglove, --controls and
+    # --publish are bound and opened before the field is built.
+    with handled(), live_outputs(fl, view) as hooks:
         _ = fl.field  # build or load the influence field before the first frame arrives
         with _reader(port) as reader:
             summary = run_live(

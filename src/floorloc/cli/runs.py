@@ -292,7 +292,7 @@ def localize(ctx, config, frames, controls, robots, method, seed, out, mcap, **f
         raise click.UsageError("one robot ([robot]) takes one --controls FILE")
     controls = controls[0] if controls else None
     check_output_file(out, "--out", inputs=(config, frames, controls))
-    check_output_file(mcap, "--mcap", inputs=(config, frames, controls, out))
+    check_output_file(mcap, "--mcap", inputs=(config, frames, controls, out), outputs={"--out": out})
     rec = read_frames(frames, sensor_ids=cfg.sensor_ids, extra_columns=recording_columns(cfg.sensor_ids))
     if len(rec.t) == 0:
         raise FloorlocError(f"{frames}: no frames after the header (an empty recording)")
@@ -318,6 +318,7 @@ def localize(ctx, config, frames, controls, robots, method, seed, out, mcap, **f
     click.echo(
         f"{method}: {len(traj.t)} frames in {elapsed:.2f} s ({1e3 * elapsed / max(1, len(traj.t)):.2f} ms/frame), "
         f"{int(traj.relocalized.sum())} relocalizations; poses written to {out}"
+        + (f", the run as MCAP to {mcap}" if mcap else "")
     )
     if warning := off_floor_warning(int(np.count_nonzero(~traj.on_floor)), len(traj.t)):
         click.echo(f"warning: {warning}", err=True)

@@ -6,7 +6,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import functools
-import signal
 from pathlib import Path
 
 import click
@@ -17,6 +16,7 @@ from floorloc.cli.options import FILE, POSITIVE, filter_options
 from floorloc.config import load_config
 from floorloc.errors import FloorlocError
 from floorloc.floor import Floor
+from floorloc.interrupts import handled, terminated
 from floorloc.localization import METHODS
 
 #: The view's port when none is given (Foxglove's WebSocket keeps its own default, 8765).
@@ -99,33 +99,72 @@ def start_foxglove(floor: Floor, mcap, foxglove: bool, host: str, port: int):
 
 
 def localize_to_mcap(floor: Floor, t, readings, controls, mcap, method, seed, opts, progress, sample_times=None):
-    """localize's trajectory with the run written to the MCAP file (nothing left there if it fails)."""
+    """localize's trajectory with the run written to the MCAP file (nothing left there if it fails).  Ctrl-C or
+    SIGTERM: the unfinished file removed, one line saying so, exit 130 or 143 (``cut_short``)."""
     from floorloc.view.replay import localize_through
 
-    sink = start_foxglove(floor, mcap, False, "127.0.0.1", 0)
-    try:
-        traj = localize_through(floor, t, readings, controls, [sink], method, seed, opts, progress, sample_times)
-    except BaseException:
-        sink.abort()
-        raise
-    sink.close()
+    with handled():
+        sink = start_foxglove(floor, mcap, False, "127.0.0.1", 0)
+        try:
+            traj = localize_through(floor, t, readings, controls, [sink], method, seed, opts, progress, sample_times)
+        except KeyboardInterrupt as exc:
+            sink.abort()
+            raise cut_short("localize", exc, sink, len(t), "no poses written") from None
+        except BaseException:
+            sink.abort()
+            raise
+        sink.close()
     return traj
 
 
+def cut_short(command: str, exc: KeyboardInterrupt, sink, total: int, also: str = "") -> click.exceptions.Exit:
+    """A run with --mcap ended by Ctrl-C or SIGTERM before its end (its sink aborted): one line saying what became
+    of the file -> the Exit to raise (130 for Ctrl-C, 143 for SIGTERM)."""
+    from floorloc.interrupts import EXIT_INTERRUPTED, EXIT_TERMINATED
+
+    by = "SIGTERM" if terminated(exc) else "Ctrl-C"
+    if sink.file is not None and not sink.file.regular:
+        what = f"the --mcap stream {sink.path} closed after {sink.frames} frames"
+    else:
+        what = f"the unfinished --mcap {sink.path} removed (a run cut short is not written)"
+    also = f"{also}, " if also else ""
+    click.echo(f"{command}: stopped by {by} after {sink.frames} of {total} frames; {also}{what}", err=True)
+    return click.exceptions.Exit(EXIT_TERMINATED if by == "SIGTERM" else EXIT_INTERRUPTED)
+
+
 def _udp_url(ctx, param, value):
-    """A click callback: udp://HOST:PORT checked before the command does anything (the value is kept)."""
+    """A click callback: udp://HOST:PORT checked before the command does anything (the value is kept); port 0
+    (any free one) only where it listens (--controls), not where it sends (--publish)."""
     from floorloc.io.udp import parse_udp
 
     if value is not None:
         try:
-            parse_udp(value, param.opts[0])
+            parse_udp(value, param.opts[0], port_zero=param.name == "controls_url")
         except FloorlocError as exc:
             raise click.BadParameter(str(exc).removeprefix(param.opts[0] + " ")) from None
     return value
 
 
 def link_options(f):
-    """live's --controls and --publish: the robot's commands in, the estimates out (docs/live.md)."""
+    """live's --controls and --publish: the robot's commands in, the estimates out (docs/live.md).  --controls on
+    an interface other than loopback needs --allow-remote (view_options'), checked before the command starts."""
+    command = f
+
+    @functools.wraps(command)
+    def f(*args, **kwargs):
+        if kwargs.get("controls_url"):
+            from floorloc.io.udp import is_loopback, parse_udp
+
+            host, _ = parse_udp(kwargs["controls_url"], "--controls")
+            if not is_loopback(host):
+                if not kwargs.get("allow_remote"):
+                    raise click.UsageError(
+                        f"--controls {kwargs['controls_url']}: not a loopback address; add --allow-remote to take "
+                        "commands from other machines (no authentication)"
+                    )
+                click.echo(f"warning: --controls on {host} takes commands from other machines", err=True)
+        return command(*args, **kwargs)
+
     f = click.option(
         "--publish",
         callback=_udp_url,
@@ -166,13 +205,13 @@ def live_outputs(floor: Floor, given: dict):
     observer = LiveObserver()
     try:
         if given.get("controls_url"):
-            host, _ = parse_udp(given["controls_url"], "--controls")
-            receiver = ControlReceiver(*parse_udp(given["controls_url"], "--controls"))
+            host, port = parse_udp(given["controls_url"], "--controls")
+            receiver = ControlReceiver(host, port)
             click.echo(f"controls: listening on udp://{host}:{receiver.port}", err=True)
             hooks.controls = receiver.command_at
             observer.extra = lambda: {"commands": receiver.received, "malformed": receiver.malformed}
         if given.get("publish"):
-            publisher = PosePublisher(*parse_udp(given["publish"], "--publish"))
+            publisher = PosePublisher(*parse_udp(given["publish"], "--publish", port_zero=False))
             observer.sinks.append(lambda step, status: publisher.send(pose_message(step, status)))
         if given["view"]:
             server, view_publisher = start_view(floor, given["host"], given["view_port"])
@@ -182,16 +221,21 @@ def live_outputs(floor: Floor, given: dict):
             observer.sinks.append(sink)
         hooks.observer = observer
         yield hooks
-    except BaseException:
+    except BaseException as exc:
         if sink is not None:
             sink.abort()
+            if isinstance(exc, KeyboardInterrupt):  # before the session began: Ctrl-C or SIGTERM in the field's build
+                click.echo(f"mcap: the unfinished {sink.path} removed (stopped before the first pose)", err=True)
             sink = None
         raise
     finally:
         if server is not None:
             server.stop()
+            say_refused(server)
         if sink is not None:
             sink.close()
+            if sink.path is not None:
+                click.echo(f"mcap: {sink.frames} frames written to {sink.path} (finished, with its summary)", err=True)
         if receiver is not None:
             receiver.close()
             click.echo(
@@ -237,22 +281,18 @@ def _first(player):
     return opened
 
 
-def _stop_on_sigterm():
-    """SIGTERM ends a replay as Ctrl-C does (the MCAP file finished, the servers stopped); -> the old handler,
-    None where it cannot be set (not the main thread)."""
-
-    def stop(signum, frame):
-        raise KeyboardInterrupt
-
-    try:
-        return signal.signal(signal.SIGTERM, stop)
-    except ValueError:
-        return None
+def say_refused(server) -> None:
+    """The view's requests refused for their Origin or Host, said once on stderr at the end (if any)."""
+    if server.refused:
+        click.echo(
+            f"view: refused {server.refused} requests from other sites (their Origin or Host was not the view's)",
+            err=True,
+        )
 
 
 def check_host(host: str, allow_remote: bool) -> None:
     """A usage error for a non-loopback --host without --allow-remote; a warning with it."""
-    from floorloc.view.server import is_loopback
+    from floorloc.io.udp import is_loopback
 
     if is_loopback(host):
         return
@@ -367,36 +407,39 @@ def replay(
     )
     # The ports first (a port in use is said before the influence field is built), then the floor.
     server = publisher = sink = None
-    ok = False
-    previous = _stop_on_sigterm()
-    try:
-        if view:  # the replay waits for the first page (paused until then)
-            player.paused = True
-            player.status.mode = "waiting for a page"
-            server, publisher = start_view(
-                fl, host, view_port, player.command, player.duration, float(t[0]), on_open=_first(player)
-            )
-            player.sinks.append(publisher)
-        sink = start_foxglove(fl, mcap, foxglove, host, foxglove_port)
-        if sink is not None:
-            player.sinks.append(sink)
-        _ = fl.field  # build or load the influence field before the first frame
-        player.run(hold_at_end=view)
-        ok = True
-    except KeyboardInterrupt:
-        ok = True
-    finally:
-        player.stop()
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
-        if server is not None:
-            server.stop()
-        if sink is not None and ok:
-            sink.close()
-        elif sink is not None:
-            sink.abort()
+    ok, cut = False, None
+    with handled():  # SIGTERM ends it as Ctrl-C does
+        try:
+            if view:  # the replay waits for the first page (paused until then)
+                player.paused = True
+                player.status.mode = "waiting for a page"
+                server, publisher = start_view(
+                    fl, host, view_port, player.command, player.duration, float(t[0]), on_open=_first(player)
+                )
+                player.sinks.append(publisher)
+            sink = start_foxglove(fl, mcap, foxglove, host, foxglove_port)
+            if sink is not None:
+                player.sinks.append(sink)
+            _ = fl.field  # build or load the influence field before the first frame
+            player.run(hold_at_end=view)
+            ok = True
+        except KeyboardInterrupt as exc:  # how a --view session ends; an --mcap file it cuts short is not written
+            ok = view or player.ended or mcap is None
+            cut = None if ok else exc
+        finally:
+            player.stop()
+            if server is not None:
+                server.stop()
+            if sink is not None and ok:
+                sink.close()
+            elif sink is not None:
+                sink.abort()
+    if server is not None:
+        say_refused(server)
+    if cut is not None:
+        raise cut if sink is None else cut_short("replay", cut, sink, len(t))
     if mcap:
-        click.echo(f"replay: {player.published} frames written to {mcap}", err=True)
+        click.echo(f"replay: {player.published} frames written to {mcap} (finished, with its summary)", err=True)
     if publisher is None:
         return
     per_frame = 1e3 * publisher.seconds / max(publisher.frames, 1)

@@ -19,10 +19,14 @@ Folders.  A command that fills a folder (``--out DIR``) creates it, missing pare
 writes one file (``--out FILE``) needs the file's folder to exist, as a shell redirection does: a missing
 folder there is usually a typing mistake, and is reported before any work starts.
 
+A file filled over a run (an MCAP file written as the frames come: ``open_staged``) follows the same rules: it is
+staged beside a regular target and renamed into place only when the run has finished it, streamed to a FIFO or
+device, and a write that fails (a full disk) is reported with the file's name, never half put in place.
+
 Every failure is a ``FloorlocError`` (or the subclass the caller passes as ``error``) with one line that names
 the path; no ``OSError`` leaves this module.
 
-One module of about 560 lines: the checks before a command starts and the writes themselves share one
+One module of about 700 lines: the checks before a command starts and the writes themselves share one
 reading of what a target path is (``_plan``) and one wording of why it cannot be written (``_why``); split
 in two, each half would import the other's internals.
 """
@@ -46,9 +50,11 @@ from floorloc.errors import FloorlocError
 
 __all__ = [
     "AppendLog",
+    "StagedFile",
     "check_output_dir",
     "check_output_file",
     "open_append",
+    "open_staged",
     "write_text",
     "write_tree",
     "write_with",
@@ -65,23 +71,44 @@ _MAX_LINKS = 40
 
 
 def check_output_file(
-    path: str | os.PathLike | None, option: str | None = None, inputs: Iterable[str | os.PathLike | None] = ()
+    path: str | os.PathLike | None,
+    option: str | None = None,
+    inputs: Iterable[str | os.PathLike | None] = (),
+    outputs: Mapping[str, str | os.PathLike | None] | None = None,
 ) -> Path | None:
     """Refuse, before any work, a file a command could not write.  ``None`` (an option not given) passes.
 
-    path: the file a command will write with ``write_text``/``write_with``/``open_append``;
+    path: the file a command will write with ``write_text``/``write_with``/``open_append``/``open_staged``;
     option: the option that named it, for the message (``--out``).
     Raises FloorlocError with one line, e.g. ``--out /ro/x.tum: folder /ro is not writable``, when the
     folder does not exist, is not a folder or is not writable, or the target is a directory, a read-only
     file, a block device or a socket, or is one of the command's ``inputs`` (writing it would destroy what
-    the command reads).  Returns the path.
+    the command reads), or is the same file as another of its outputs (``outputs``: option -> path, e.g.
+    ``{"--out": out}``; one would be written over the other; a character device such as ``/dev/null`` may
+    take both).  Returns the path.
     """
     if path is None:
         return None
     label = _label(path, option)
     _check_not_an_input(Path(path), label, inputs)
+    _check_not_another_output(Path(path), label, outputs or {})
     _check_file(Path(path), label, subject=None)
     return Path(path)
+
+
+def _check_not_another_output(path: Path, label: str, outputs: Mapping) -> None:
+    """FloorlocError when path names the same file as another output (existing or not)."""
+    for other_option, other in outputs.items():
+        if other is None:
+            continue
+        try:
+            same = os.path.samefile(path, other)
+            device = same and stat.S_ISCHR(os.stat(path).st_mode)
+        except OSError:  # one does not exist yet: the same file if the same path once links are followed
+            same = os.path.realpath(path) == os.path.realpath(other)
+            device = False
+        if same and not device:
+            raise FloorlocError(f"{label}: is also {other_option}; give each output its own file")
 
 
 def _check_not_an_input(path: Path, label: str, inputs) -> None:
@@ -497,6 +524,128 @@ def _fsync_dir(folder: str | os.PathLike) -> None:
 def _rmdir_quietly(path: Path) -> None:
     with contextlib.suppress(OSError):
         os.rmdir(path)
+
+
+# ----------------------------------------------------------------------------- files filled over time
+
+
+class StagedFile:
+    """A binary file filled over a run (an MCAP file as its frames come) that takes its target's place whole.
+
+    Made by ``open_staged``.  A regular file (or a new path, or a link's target) is filled under a temporary name
+    beside it (``.NAME.PID.RANDOM.tmp``) and ``os.replace``\\ d over it by ``commit``; ``discard`` removes it and
+    leaves what was there.  A FIFO or character device is streamed to from the start and never replaced.
+
+    What a streaming writer needs: ``write(data)`` -> len(data), ``tell()`` and ``seek(0, SEEK_CUR)`` (the
+    position: bytes written; no other seek), ``flush()``.  ``write`` never raises: a writer in another language
+    that calls it (the MCAP writer of ``foxglove-sdk``) cannot carry a Python exception back, so the first OSError
+    (a full disk: ENOSPC) is kept, later writes are dropped, and ``check()``, ``commit()`` raise ``error`` with one
+    line naming the path.  ``regular``: whether the target is replaced (False: a stream).
+    """
+
+    def __init__(self, shown: str, fh, regular: bool, tmp: str | None, target: str | None, error):
+        self.path, self._fh, self.regular = shown, fh, regular
+        self._tmp, self._target, self._error = tmp, target, error
+        self.position = 0
+        self.failure: OSError | None = None
+
+    def write(self, data) -> int:
+        view = memoryview(data).cast("B")
+        if self.failure is None and not self._fh.closed:
+            done = 0
+            try:
+                while done < len(view):
+                    done += self._fh.write(view[done:]) or 0
+            except OSError as exc:
+                self.failure = exc
+            self.position += done
+        return len(view)
+
+    def tell(self) -> int:
+        return self.position
+
+    def seek(self, offset: int, whence: int = os.SEEK_SET) -> int:
+        if (offset, whence) == (0, os.SEEK_CUR) or (offset, whence) == (self.position, os.SEEK_SET):
+            return self.position
+        raise OSError(errno.ESPIPE, f"{self.path}: written as a stream, no seek")
+
+    def flush(self) -> None:
+        pass  # unbuffered: each write is the file system's
+
+    def check(self) -> None:
+        """``error`` (one line naming the path) if a write has failed."""
+        if self.failure is not None:
+            raise self._error(f"{self.path}: cannot write ({self.failure.strerror or self.failure})")
+
+    def commit(self) -> None:
+        """Make the file what was written: the temporary file fsynced and renamed over the target (a stream is
+        closed).  Raises ``error`` (nothing is renamed) if a write failed; the temporary file is then removed."""
+        if self._fh.closed:
+            return
+        try:
+            self.check()
+            try:
+                if self.regular:
+                    os.fsync(self._fh.fileno())
+                self._fh.close()
+                if self.regular:
+                    os.replace(self._tmp, self._target)
+                    self._tmp = None
+                    _fsync_dir(os.path.dirname(self._target) or ".")
+            except OSError as exc:
+                raise self._error(f"{self.path}: cannot write ({exc.strerror or exc})") from None
+        finally:
+            self.discard()
+
+    def discard(self) -> None:
+        """Stop without a file: the temporary one removed (what was at the path stays); a stream just closed."""
+        with contextlib.suppress(OSError):
+            self._fh.close()
+        if self._tmp is not None:
+            with contextlib.suppress(OSError):
+                os.unlink(self._tmp)
+            self._tmp = None
+
+    def __enter__(self) -> StagedFile:
+        return self
+
+    def __exit__(self, kind, exc, tb) -> None:
+        if kind is None:
+            self.commit()
+        else:
+            self.discard()
+
+
+def open_staged(path: str | os.PathLike, error: type[FloorlocError] = FloorlocError) -> StagedFile:
+    """Open ``path`` to be filled over time and committed whole (``StagedFile``): a regular file, a new path or
+    a link's target through a temporary file beside it; a FIFO or a device streamed to (opening a FIFO waits for
+    its reader).  A directory, block device or socket, a read-only file, or an open that fails, raises
+    ``error`` with one line naming the path."""
+    shown = os.fspath(path)
+    try:
+        kind, where = _plan(Path(path))
+    except _Refused as why:
+        raise error(f"{shown}: {why}") from None
+    if kind != _REPLACE:
+        try:
+            fh = _open_stream(kind, where, "ab", buffering=0)
+        except OSError as exc:
+            raise error(f"{shown}: cannot open for writing ({exc.strerror or exc})") from None
+        return StagedFile(shown, fh, False, None, None, error)
+    folder, name = os.path.split(where)
+    tmp = os.path.join(folder, f".{name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
+    try:
+        mode = stat.S_IMODE(os.stat(where).st_mode)
+    except OSError:
+        mode = None
+    try:
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)  # the umask applies
+    except OSError as exc:
+        raise error(f"{shown}: cannot write ({_why(exc, folder)})") from None
+    if mode is not None:
+        with contextlib.suppress(OSError):
+            os.fchmod(fd, mode)
+    return StagedFile(shown, os.fdopen(fd, "wb", buffering=0), True, tmp, where, error)
 
 
 # ----------------------------------------------------------------------------- logs that grow

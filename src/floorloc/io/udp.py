@@ -5,14 +5,19 @@
   rad/s}`` (t on the host's clock, seconds since the epoch, as the recordings' t), for ``command_at(t)``;
 * ``PosePublisher`` sends each estimate to ``udp://HOST:PORT``.
 
-A datagram that is not what it should be (not UTF-8, not JSON, not an object, a missing or non-finite field) is
-counted in ``malformed`` and otherwise ignored; a send that fails is counted in ``send_errors``.  Neither stops
-the run.
+A datagram that is not what it should be (longer than ``MAX_DATAGRAM``, not UTF-8, not JSON, nested too deep to
+read, not an object, a field missing or not a finite JSON number: ``"1.5"`` is a string, not a number) is counted
+in ``malformed`` and otherwise ignored: each is read inside a guard, and nothing a datagram holds can end the
+listener.  A send that fails is counted in ``send_errors``.  Neither stops the run.
+
+The receiver listens on loopback unless told otherwise: the CLI refuses another interface (``is_loopback``)
+without ``--allow-remote``, as it does for the view.
 """
 
 from __future__ import annotations
 
 import bisect
+import ipaddress
 import json
 import math
 import socket
@@ -27,20 +32,35 @@ KEEP = 12_000
 STALE = 0.25
 #: ... or this long after it [s] (a command stamped just after the frame it drove: clocks and jitter).
 AHEAD = 0.025
-#: The most bytes of one datagram read.
-DATAGRAM = 65_507
+#: The longest datagram read [bytes]; a longer one is malformed.  A command is ~60 bytes: this holds a burst of
+#: them, and no datagram this size can nest JSON deeper than Python's recursion limit allows reading.
+MAX_DATAGRAM = 4096
 
 
-def parse_udp(url: str, option: str) -> tuple[str, int]:
-    """``udp://HOST:PORT`` -> (host, port); FloorlocError naming the option otherwise."""
-    parts = urlsplit(url)
+def parse_udp(url: str, option: str, port_zero: bool = True) -> tuple[str, int]:
+    """``udp://HOST:PORT`` -> (host, port); FloorlocError naming the option otherwise (a malformed URL such as
+    ``udp://[::1``; port 0, where not ``port_zero``: a destination needs a real port)."""
+    expected = f"{option} {url}: expected udp://HOST:PORT (e.g. udp://127.0.0.1:9870)"
     try:
+        parts = urlsplit(url)
         port = parts.port
-    except ValueError:
-        port = None
+    except ValueError:  # an unclosed [, a port out of range
+        raise FloorlocError(expected) from None
     if parts.scheme != "udp" or not parts.hostname or port is None or parts.path not in ("", "/"):
-        raise FloorlocError(f"{option} {url}: expected udp://HOST:PORT (e.g. udp://127.0.0.1:9870)")
+        raise FloorlocError(expected)
+    if port == 0 and not port_zero:
+        raise FloorlocError(f"{option} {url}: port 0 is no destination; give the port the robot listens on")
     return parts.hostname, port
+
+
+def is_loopback(host: str) -> bool:
+    """Whether host names this machine only (127.0.0.0/8, ::1, localhost)."""
+    if host.lower() == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
 
 
 class ControlReceiver:
@@ -71,17 +91,23 @@ class ControlReceiver:
     def _run(self) -> None:
         while not self._stop.is_set():
             try:
-                data = self.sock.recv(DATAGRAM)
+                data = self.sock.recv(MAX_DATAGRAM + 1)  # the kernel drops what does not fit: seen as too long
             except TimeoutError:
                 continue
             except OSError:
                 if self._stop.is_set():
                     return
                 continue
-            self.feed(data)
+            try:
+                self.feed(data)
+            except Exception:  # a last guard: no datagram ends the listener
+                self.malformed += 1
 
     def feed(self, data: bytes) -> None:
         """Take one datagram's JSON lines."""
+        if len(data) > MAX_DATAGRAM:
+            self.malformed += 1
+            return
         try:
             lines = data.decode("utf-8").splitlines()
         except UnicodeDecodeError:
@@ -118,20 +144,18 @@ class ControlReceiver:
 
 
 def _command(line: str):
-    """(t, v, omega) of one JSON line, or None if it is not a command."""
+    """(t, v, omega) of one JSON line, or None if it is not a command (fields: finite JSON numbers)."""
     try:
         obj = json.loads(line)
-    except ValueError:
+        if not isinstance(obj, dict):
+            return None
+        raw = [obj.get(k) for k in ("t", "v", "omega")]
+        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in raw):
+            return None  # a string, null, a list: not a number
+        values = tuple(float(v) for v in raw)  # OverflowError: an integer of 400 digits
+    except (ValueError, RecursionError, OverflowError):  # RecursionError: [[[[... nested too deep to read
         return None
-    if not isinstance(obj, dict):
-        return None
-    try:
-        values = tuple(float(obj[k]) for k in ("t", "v", "omega"))
-    except (KeyError, TypeError, ValueError):
-        return None
-    if any(isinstance(obj[k], bool) for k in ("t", "v", "omega")) or not all(map(math.isfinite, values)):
-        return None
-    return values
+    return values if all(map(math.isfinite, values)) else None
 
 
 class PosePublisher:

@@ -18,6 +18,7 @@ simulation) starts the file at the epoch.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -27,6 +28,8 @@ import numpy as np
 
 from floorloc.errors import FloorlocError
 from floorloc.floor import Floor
+from floorloc.interrupts import held
+from floorloc.io.files import open_staged
 from floorloc.view.encode import Status, estimated_mass, scene, subsample
 
 #: Particles logged per frame: ~60 bytes each as protobuf, 500 keep a 20 Hz file near 0.6 MB/s.
@@ -57,8 +60,11 @@ def _num(v):
 class FoxgloveSink:
     """A ``replay.Sink`` that logs every step to the channels above.
 
-    mcap: a file to write (made at ``path + '.partial'`` beside it and renamed on ``close()``; ``abort()``
-    removes it); foxglove: (host, port) of a Foxglove WebSocket server to start, or None.
+    mcap: a file to write, through the project's one writer (``io.files.open_staged``): a regular file is filled
+    beside its place and put there by ``close()`` (``abort()`` removes it and leaves what was there); a link is
+    written through; a FIFO or device is streamed to, never replaced.  A write that fails (a full disk) is a
+    FloorlocError naming the file at the next frame.  foxglove: (host, port) of a Foxglove WebSocket server to
+    start, or None.  ``frames``: the steps logged.
     """
 
     def __init__(self, floor: Floor, mcap: str | os.PathLike | None = None, foxglove=None):
@@ -67,20 +73,29 @@ class FoxgloveSink:
         self.fg, self.m, self.floor = fg, m, floor
         self.context = fg.Context()
         self.path = Path(mcap) if mcap is not None else None
-        self.partial = self.path.with_name(self.path.name + ".partial") if self.path is not None else None
-        self.writer = self.server = None
-        self.messages = 0
+        self.file = self.writer = self.server = None
+        self.messages = self.frames = 0
         if foxglove is not None:
             host, port = foxglove
             try:
                 self.server = fg.start_server(name="floorloc", host=host, port=port, context=self.context)
             except Exception as exc:  # the SDK raises its own error for a port in use
                 raise FloorlocError(f"--foxglove-port {port}: cannot serve on {host}:{port} ({exc})") from None
-        if self.partial is not None:
+        if self.path is not None:
+            from foxglove.mcap import MCAPWriteOptions
+
             try:
-                self.writer = fg.open_mcap(self.partial, allow_overwrite=True, context=self.context)
+                self.file = open_staged(self.path)
+                # Each chunk is made in memory and written whole: no seek back, so a FIFO or device takes it too.
+                options = MCAPWriteOptions(disable_seeking=True)
+                with held():
+                    self.writer = fg.open_mcap(self.file, context=self.context, writer_options=options)
+                self.file.check()  # the header: a full device says so now
+            except FloorlocError as exc:
+                self.abort()
+                raise FloorlocError(f"--mcap {exc}") from None
             except Exception as exc:
-                self.stop_server()
+                self.abort()
                 raise FloorlocError(f"--mcap {self.path}: cannot write ({exc})") from None
         c, ctx = fg.channels, self.context
         self.estimate = c.PoseInFrameChannel("/floorloc/estimate", context=ctx)
@@ -193,6 +208,16 @@ class FoxgloveSink:
         return m.SceneUpdate(entities=[entity])
 
     def __call__(self, step, status: Status) -> None:
+        with held():  # Ctrl-C or SIGTERM waits for the frame: cut inside the writer's write, the file is lost
+            self._log(step, status)
+            self.frames += 1
+        if self.file is not None:
+            try:
+                self.file.check()
+            except FloorlocError as exc:
+                raise FloorlocError(f"--mcap {exc}") from None
+
+    def _log(self, step, status: Status) -> None:
         m = self.m
         ns = max(0, int(round(step.t * 1e9)))
         ts = self._time(step.t)
@@ -244,17 +269,32 @@ class FoxgloveSink:
             self.server = None
 
     def close(self) -> None:
-        """Finish the MCAP file (renamed into place) and stop the server."""
+        """Finish the MCAP file (its summary written, then put in place) and stop the server.  FloorlocError
+        naming the file if it cannot be written; nothing is put in place then."""
         self.stop_server()
-        if self.writer is not None:
-            self.writer.close()
-            self.writer = None
-            os.replace(self.partial, self.path)
+        if self.writer is None:
+            return
+        writer, self.writer = self.writer, None
+        try:
+            with held():
+                writer.close()
+            self.file.commit()
+        except FloorlocError as exc:
+            raise FloorlocError(f"--mcap {exc}") from None
+        except Exception as exc:  # the SDK's own error
+            raise FloorlocError(f"--mcap {self.path}: cannot write ({exc})") from None
+        finally:
+            self.file.discard()
 
     def abort(self) -> None:
-        """Stop without leaving a file: a run that failed."""
+        """Stop without leaving a file (a run that failed or was cut short): nothing is put in the file's place.
+        A FIFO or device, which cannot be taken back, gets the summary and is closed."""
         self.stop_server()
-        if self.writer is not None:
-            self.writer.close()
-            self.writer = None
-            Path(self.partial).unlink(missing_ok=True)
+        writer, self.writer = self.writer, None
+        if self.file is not None and self.file.regular:
+            self.file.discard()  # first: what the writer writes on closing goes nowhere
+        if writer is not None:
+            with contextlib.suppress(Exception), held():
+                writer.close()
+        if self.file is not None:
+            self.file.discard()

@@ -138,6 +138,7 @@ class Replay:
         self._stopped = threading.Event()
         self.paused = False
         self.published = 0
+        self.ended = False  # the last frame was played (a run cut short before it has not)
 
     @property
     def duration(self) -> float:
@@ -208,6 +209,7 @@ class Replay:
             self.published += 1
             reset, show_one = False, False
             k += 1
+            self.ended |= k >= len(self.t)
         watch.close()
         return self.published
 

@@ -4,7 +4,16 @@ The run (a replay or the live loop) calls ``publish`` from its own thread; the s
 message out to every open tab through a bounded queue per tab (a tab that cannot keep up loses its oldest
 frames, counted in ``dropped``; on loopback none is lost).  A tab that connects (or reconnects after a restart)
 first gets the scene and the trail so far.  What a tab sends back (JSON commands: pause, play, seek) goes to
-``on_command``; a message that is not one is counted in ``bad_commands`` and otherwise ignored.
+``on_command``; a message that is not one (not JSON, nested too deep to read, a seek to no finite time) is
+counted in ``bad_commands`` and otherwise ignored: the tab stays connected.
+
+Only the view's own pages may use it.  A request whose ``Host`` is not the address the server is bound to (or
+``localhost``) with its port is refused (a DNS-rebinding page names its own host), and a websocket upgrade whose
+``Origin`` is not the view's own (``http://`` + that host): a page of another site the user visits could
+otherwise open ``ws://127.0.0.1:PORT/ws``, read the poses and send pause and seek.  A refusal is a 403, counted
+in ``refused`` and logged once.  A client that is no browser sends no Origin and is let through on its Host.
+Bound to an interface other machines reach (``--allow-remote``), any address literal is a valid Host (not a
+name: that is what rebinding uses); browse to the view by its address.
 """
 
 from __future__ import annotations
@@ -15,12 +24,15 @@ import contextlib
 import ipaddress
 import json
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable
 from importlib import resources
+from urllib.parse import urlsplit
 
 from floorloc.errors import FloorlocError
+from floorloc.io.udp import is_loopback
 from floorloc.view.encode import VIEW_PARTICLES, estimated_mass, frame_header, frame_message
 
 log = logging.getLogger(__name__)
@@ -37,16 +49,8 @@ ASSETS = {
     "/view.css": ("view.css", "text/css; charset=utf-8"),
 }
 COMMANDS = ("pause", "play", "seek")
-
-
-def is_loopback(host: str) -> bool:
-    """Whether host names this machine only (127.0.0.0/8, ::1, localhost)."""
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
+#: What a refused request gets back.
+REFUSED = "refused: this view serves only its own page (Host or Origin not the view's)\n"
 
 
 def asset(name: str) -> bytes:
@@ -60,7 +64,8 @@ class ViewServer:
     host: the interface (loopback unless the caller has been told otherwise); port: 0 picks a free one.
     on_command(dict): each valid command a tab sends ({"cmd": "pause" | "play" | "seek", "t": s}), called on
     the server's thread; on_open(): each time a tab connects (a replay waits for the first).  Counters: ``sent``
-    messages, ``dropped`` (tabs' queues full), ``bad_commands``.
+    messages, ``dropped`` (tabs' queues full), ``bad_commands``, ``refused`` (requests of other sites: a Host
+    or Origin not the view's, see the module).
     """
 
     def __init__(
@@ -72,7 +77,7 @@ class ViewServer:
     ):
         self.host, self.port = host, port
         self.on_command, self.on_open = on_command, on_open
-        self.sent = self.dropped = self.bad_commands = 0
+        self.sent = self.dropped = self.bad_commands = self.refused = 0
         self._scene = json.dumps({"type": "scene"})
         self._trail: collections.deque = collections.deque(maxlen=TRAIL_POINTS)
         self._truth: collections.deque = collections.deque(maxlen=TRAIL_POINTS)
@@ -193,6 +198,12 @@ class ViewServer:
         from websockets.http11 import Response
 
         path = request.path.split("?", 1)[0]
+        why = self._foreign(request.headers, websocket=path == "/ws")
+        if why is not None:
+            self.refused += 1
+            if self.refused == 1:
+                log.warning("view: refused a request from another site (%s); later ones are only counted", why)
+            return connection.respond(403, REFUSED)
         if path == "/ws":
             return None
         if path not in self._assets:
@@ -200,6 +211,39 @@ class ViewServer:
         body, ctype = self._assets[path]
         headers = Headers([("Content-Type", ctype), ("Content-Length", str(len(body))), ("Cache-Control", "no-store")])
         return Response(200, "OK", headers, body)
+
+    def _foreign(self, headers, websocket: bool) -> str | None:
+        """Why a request is not one of the view's own (its Host, and for the websocket its Origin), or None."""
+        hosts = headers.get_all("Host")
+        if len(hosts) != 1 or not self._own_host(hosts[0]):
+            return f"Host {hosts[0][:80]!r}" if hosts else "no Host"
+        origins = headers.get_all("Origin")
+        if websocket and origins:
+            own = {f"{scheme}://{hosts[0]}".lower() for scheme in ("http", "https")}
+            if len(origins) != 1 or origins[0].lower() not in own:
+                return f"Origin {origins[0][:80]!r}"
+        return None
+
+    def _own_host(self, value: str) -> bool:
+        """Whether a Host header names this server: its port, and its bound address or localhost (any address
+        literal when it is bound to an interface other machines reach)."""
+        try:
+            parts = urlsplit("//" + value)
+            name, port = parts.hostname, parts.port
+        except ValueError:
+            return False
+        if name is None or port != self.port or parts.username is not None or parts.path:
+            return False
+        bound = self.host.strip("[]").lower()
+        if name in ("localhost", bound):
+            return True
+        if is_loopback(bound):
+            return bound == "localhost" and is_loopback(name)
+        try:
+            ipaddress.ip_address(name)
+        except ValueError:
+            return False
+        return True
 
     async def _client(self, ws) -> None:
         q: asyncio.Queue = asyncio.Queue(maxsize=QUEUE_FRAMES)
@@ -233,8 +277,10 @@ class ViewServer:
             cmd = json.loads(text)
             ok = isinstance(cmd, dict) and cmd.get("cmd") in COMMANDS
             if ok and cmd["cmd"] == "seek":
-                ok = isinstance(cmd.get("t"), (int, float)) and cmd["t"] == cmd["t"]
-        except (ValueError, TypeError):
+                t = cmd.get("t")
+                ok = isinstance(t, (int, float)) and not isinstance(t, bool) and math.isfinite(t)
+                cmd = {"cmd": "seek", "t": float(t)} if ok else cmd
+        except (ValueError, TypeError, RecursionError, OverflowError):  # RecursionError: [[[[... 64 KiB deep
             ok = False
         if not ok:
             self.bad_commands += 1
