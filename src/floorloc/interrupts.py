@@ -53,7 +53,7 @@ def handled() -> Iterator[None]:
         yield
     finally:
         for s, handler in before.items():
-            signal.signal(s, handler)
+            signal.signal(s, signal.SIG_DFL if handler is None else handler)  # None: one set outside Python
 
 
 @contextlib.contextmanager

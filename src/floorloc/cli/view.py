@@ -224,8 +224,9 @@ def live_outputs(floor: Floor, given: dict):
     except BaseException as exc:
         if sink is not None:
             sink.abort()
-            if isinstance(exc, KeyboardInterrupt):  # before the session began: Ctrl-C or SIGTERM in the field's build
-                click.echo(f"mcap: the unfinished {sink.path} removed (stopped before the first pose)", err=True)
+            if isinstance(exc, KeyboardInterrupt) and sink.file is not None:  # Ctrl-C or SIGTERM before the session
+                fate = "removed" if sink.file.regular else "closed"
+                click.echo(f"mcap: the unfinished {sink.path} {fate} (stopped before the first pose)", err=True)
             sink = None
         raise
     finally:
