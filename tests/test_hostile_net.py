@@ -59,6 +59,11 @@ def read_mcap(data: bytes) -> tuple[int, int, int]:
     return summary.statistics.message_count, len(summary.chunk_indexes), sum(1 for _ in reader.iter_messages())
 
 
+def topic_count(data: bytes, topic: str) -> int:
+    mcap_reader = require("mcap.reader", "the MCAP files are read back with the mcap package")
+    return sum(1 for _, ch, _ in mcap_reader.make_reader(io.BytesIO(data)).iter_messages() if ch.topic == topic)
+
+
 @pytest.fixture(scope="module")
 def short_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("net") / "run"
@@ -289,8 +294,8 @@ def test_live_ended_by_sigterm_finishes_its_mcap_file(tmp_path):
             stderr=subprocess.PIPE,
             text=True,
         )
-        first = live.stdout.readline()  # the first pose: the session is under way
-        assert first.startswith("{"), first + live.stderr.read()
+        before = [live.stdout.readline() for _ in range(5)]  # poses: the session is under way
+        assert all(ln.startswith("{") for ln in before), "".join(before) + live.stderr.read()
         live.send_signal(signal.SIGTERM)
         out, err = live.communicate(timeout=60)
     finally:
@@ -298,12 +303,15 @@ def test_live_ended_by_sigterm_finishes_its_mcap_file(tmp_path):
             if proc is not None and proc.poll() is None:
                 proc.terminate()
                 proc.wait(timeout=10)
-    poses = 1 + len(out.splitlines())
+    printed = len(before) + len(out.splitlines())
     assert live.returncode == 0, err  # SIGTERM ends a session as Ctrl-C does
     done = [ln for ln in err.splitlines() if ln.startswith("mcap: ")]
-    assert done == [f"mcap: {poses} frames written to {mcap} (finished, with its summary)"], err
+    assert len(done) == 1 and done[0].endswith(f" frames written to {mcap} (finished, with its summary)"), err
+    frames = int(done[0].split()[1])
+    assert frames in (printed - 1, printed)  # the signal may come between a pose's line and its frame
     count, chunks, read = read_mcap(mcap.read_bytes())
-    assert count == read >= 6 * poses and chunks >= 1  # every pose's messages, indexed
+    assert count == read and chunks >= 1  # finished: its summary counts what it holds, indexed
+    assert topic_count(mcap.read_bytes(), "/floorloc/estimate") == frames
     assert sorted(p.name for p in tmp_path.iterdir() if p.name != "cache") == ["cal.toml", "live.mcap"]
 
 

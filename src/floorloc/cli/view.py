@@ -104,31 +104,36 @@ def localize_to_mcap(floor: Floor, t, readings, controls, mcap, method, seed, op
     from floorloc.view.replay import localize_through
 
     with handled():
-        sink = start_foxglove(floor, mcap, False, "127.0.0.1", 0)
+        sink = None
         try:
+            sink = start_foxglove(floor, mcap, False, "127.0.0.1", 0)
             traj = localize_through(floor, t, readings, controls, [sink], method, seed, opts, progress, sample_times)
         except KeyboardInterrupt as exc:
-            sink.abort()
-            raise cut_short("localize", exc, sink, len(t), "no poses written") from None
+            if sink is not None:
+                sink.abort()
+            raise cut_short("localize", exc, mcap, sink, len(t), "no poses written") from None
         except BaseException:
-            sink.abort()
+            if sink is not None:
+                sink.abort()
             raise
         sink.close()
     return traj
 
 
-def cut_short(command: str, exc: KeyboardInterrupt, sink, total: int, also: str = "") -> click.exceptions.Exit:
-    """A run with --mcap ended by Ctrl-C or SIGTERM before its end (its sink aborted): one line saying what became
-    of the file -> the Exit to raise (130 for Ctrl-C, 143 for SIGTERM)."""
+def cut_short(command: str, exc: KeyboardInterrupt, mcap, sink, total: int, also: str = "") -> click.exceptions.Exit:
+    """A run with --mcap ended by Ctrl-C or SIGTERM before its end (its sink aborted, or None: stopped while the
+    file was being opened, and removed then): one line saying what became of the file -> the Exit to raise (130
+    for Ctrl-C, 143 for SIGTERM)."""
     from floorloc.interrupts import EXIT_INTERRUPTED, EXIT_TERMINATED
 
     by = "SIGTERM" if terminated(exc) else "Ctrl-C"
-    if sink.file is not None and not sink.file.regular:
-        what = f"the --mcap stream {sink.path} closed after {sink.frames} frames"
+    frames = 0 if sink is None else sink.frames
+    if sink is not None and sink.file is not None and not sink.file.regular:
+        what = f"the --mcap stream {mcap} closed after {frames} frames"
     else:
-        what = f"the unfinished --mcap {sink.path} removed (a run cut short is not written)"
+        what = f"the unfinished --mcap {mcap} removed (a run cut short is not written)"
     also = f"{also}, " if also else ""
-    click.echo(f"{command}: stopped by {by} after {sink.frames} of {total} frames; {also}{what}", err=True)
+    click.echo(f"{command}: stopped by {by} after {frames} of {total} frames; {also}{what}", err=True)
     return click.exceptions.Exit(EXIT_TERMINATED if by == "SIGTERM" else EXIT_INTERRUPTED)
 
 
@@ -438,7 +443,7 @@ def replay(
     if server is not None:
         say_refused(server)
     if cut is not None:
-        raise cut if sink is None else cut_short("replay", cut, sink, len(t))
+        raise cut_short("replay", cut, mcap, sink, len(t))
     if mcap:
         click.echo(f"replay: {player.published} frames written to {mcap} (finished, with its summary)", err=True)
     if publisher is None:

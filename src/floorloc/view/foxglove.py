@@ -97,6 +97,9 @@ class FoxgloveSink:
             except Exception as exc:
                 self.abort()
                 raise FloorlocError(f"--mcap {self.path}: cannot write ({exc})") from None
+            except BaseException:  # Ctrl-C or SIGTERM while the file was being opened
+                self.abort()
+                raise
         c, ctx = fg.channels, self.context
         self.estimate = c.PoseInFrameChannel("/floorloc/estimate", context=ctx)
         self.truth = c.PoseInFrameChannel("/floorloc/truth", context=ctx)
