@@ -53,14 +53,14 @@ def main() -> None:
     counts = [int(c) for c in args.counts.split(",")]
     own, _, _ = lay.direct_figures(cfg, *_poses(cfg))
     print(f"paper's 3 x 3 layout: design bound {own * 1e3:.4f} mm")
-    print(f"{'cells':>5s} {'chosen':>9s} {'grid':>9s} {'EfI':>9s}  [mm; * = not admissible]  search [s]")
+    print(f"{'cells':>5s} {'chosen':>9s} {'grid':>9s} {'EfI':>9s}  [mm; * = not admissible]  search [s wall, s CPU]")
     table = {"chosen": [], "best regular grid": [], "effective independence": []}
     layouts = {}
     for n in counts:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         pr = lay.setup(cfg, n, "load_cell", cand)
         res = lay.search(pr)
-        seconds = time.perf_counter() - t0
+        seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
         grid = lay.best_of(pr, lay.regular_grids(pr, n))
         efi = lay.finish(pr.model, lay.effective_independence(pr.model, pr.free, n, "load_cell"), "load_cell")
         row = [res, grid[1] if grid else None, efi]
@@ -69,7 +69,11 @@ def main() -> None:
         cells = " ".join(
             "        -" if d is None else f"{d.bound * 1e3:8.4f}{' ' if d.admissible else '*'}" for d in row
         )
-        print(f"{n:5d} {cells}  {seconds:6.1f}  ({res.evaluations:,} layouts)", flush=True)
+        low = res.compression.min()
+        print(
+            f"{n:5d} {cells}  {seconds:6.1f} {cpu:6.1f}  ({res.evaluations:,} layouts, least compression {low:.2f} N)",
+            flush=True,
+        )
         layouts[n] = (pr, res, grid)
     if args.plot:
         from floorloc.plots import cell_count_figure
