@@ -444,6 +444,7 @@ class LayoutModel:
         self.weight = robot.weight
         self.evaluations = 0
         self.deflection_limit = cfg.plate.max_deflection
+        self._extremes: dict[tuple[int, ...], Extremes] = {}  # refined figures per layout, for this check grid
         if self.deflection_limit is not None:  # every node's deflection, to check the limit anywhere on the mesh
             self.node_check, flex = node_deflections(model, robot, check)
             self.node_flex = flex[nodes]  # (n_slots, n_nodes): w at node n under a unit load at slot m's node
@@ -451,6 +452,7 @@ class LayoutModel:
     def add_check_poses(self, poses: np.ndarray) -> None:
         """Check admissibility at poses (P, 3) too (worst poses the refinement found beyond the grid's)."""
         self.check = np.concatenate([self.check, poses])
+        self._extremes.clear()  # refined from the grid's worst poses: a grid with more poses may refine further
         new = self._field.pose_readings(poses, self._robot.wheels, self._robot.loads).T
         self.check_fields = np.ascontiguousarray(np.concatenate([self.check_fields, new], axis=1))
         if self.deflection_limit is not None:
@@ -498,8 +500,16 @@ class LayoutModel:
 
     def extremes(self, cells) -> Extremes:
         """The layout's least compression, greatest load and largest deflection over the whole reachable
-        region: the check grid's, refined by local minimizations over the pose (``refine_extremes``)."""
+        region: the check grid's, refined by local minimizations over the pose (``refine_extremes``).
+        Kept per layout until the check grid changes (the search, its comparisons and the report ask again)."""
         cells = np.asarray(sorted(int(c) for c in cells), dtype=int)
+        key = tuple(int(c) for c in cells)
+        if key not in self._extremes:
+            self._extremes[key] = self._refined_extremes(cells)
+        return self._extremes[key]
+
+    def _refined_extremes(self, cells: np.ndarray) -> Extremes:
+        """``extremes`` of the sorted load-cell slots ``cells``, computed."""
         fld, own = self.layout_field(cells)
         loads = self.fields(cells, cells, self.check_fields).T + own  # (Q, n) [N]
         wheels, tol = self._robot.wheels, REFINE_TOL * self.weight
