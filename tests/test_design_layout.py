@@ -78,9 +78,10 @@ def test_cells_bunched_at_the_centre_lift_off_and_the_search_avoids_them(problem
 
 
 def test_design_command_writes_a_floor_with_the_chosen_cells(tmp_path):
+    assert load_config(SIM).plate.density == PLYWOOD  # the shipped panel is plywood
     cfg = tmp_path / "ply.toml"
-    cfg.write_text(SIM.read_text())
-    assert load_config(cfg).plate.density == PLYWOOD  # the shipped panel is plywood
+    cfg.write_text(SIM.read_text().replace("element_size = 0.05 ", "element_size = 0.1  "))  # a coarser mesh
+    assert load_config(cfg).plate.element_size == 0.1
     out = tmp_path / "layout.toml"
     args = ["design", str(cfg), "--sensors", "4", "--candidates", "grid:0.2", "--poses", "30", "--out", str(out)]
     res = CliRunner().invoke(cli, args)
@@ -117,23 +118,28 @@ def test_stress_gauges_on_kept_cells_read_as_the_fem_and_only_add_information():
 
 def test_a_deflection_limit_is_honoured_and_the_updated_deflection_is_the_fems():
     data = _plywood_sim()
-    # m: with a wheel on the edge the best 3 x 2 grid bends 0.37 mm, the unlimited search's layout more
+    # m: with a wheel on the edge the best 3 x 2 grid bends 0.37 mm, the unlimited search's layout 0.88 mm
     data["plate"]["max_deflection"] = 4.0e-4
     data["plate"]["element_size"] = 0.1  # a coarse mesh: every node's field is solved for
     cfg = parse_config(data)
-    pr = lay.setup(cfg, 6, "load_cell", lay.grid_candidates(cfg.extent, 0.2), seed=3, n_poses=40)
+    cands = lay.grid_candidates(cfg.extent, 0.2)
+    on_edge = np.isclose(cands, 0.0) | np.isclose(cands, 1.2)
+    cands = cands[~on_edge.any(axis=1) | on_edge.all(axis=1)]  # the 0.2 m grid inside, and the corners to start on
+    pr = lay.setup(cfg, 6, "load_cell", cands, seed=3, n_poses=40)
+    grid = lay.best_of(pr, lay.regular_grids(pr, 6))[1]  # before the search, which refines it again from here
     result = lay.search(pr)
     assert result.admissible and result.deflection <= 4.0e-4
-    grid = lay.best_of(pr, lay.regular_grids(pr, 6))[1]
-    assert grid.admissible and result.bound < grid.bound
+    assert grid.admissible and grid.deflection <= 4.0e-4 and result.bound < grid.bound
     out = parse_config(lay.layout_config(cfg.model_dump(mode="json", exclude_none=True), pr, result.chosen))
     cells = lay.layout_cells(pr.model, result.chosen, "load_cell")
     assert lay.direct_deflection(out, pr.model.check) == pytest.approx(pr.model.max_deflection(cells), rel=1e-9)
     refined, at = lay.direct_deflection(out, pr.model.check, refine=True)
     assert refined == pytest.approx(result.deflection, rel=1e-6)
     assert refined >= pr.model.max_deflection(cells)  # the refinement only finds worse poses than the grid's
-    corners = [i for i in pr.free if pr.model.slots[i].position in ((0.0, 0.0), (1.2, 0.0), (0.0, 1.2), (1.2, 1.2))]
-    assert lay.finish(pr.model, corners[:4] + pr.free[50:52], "load_cell").deflection_excess > 0  # a sagging middle
+    corners = [i for i in pr.free if np.isclose(pr.model.slots[i].position, [[0.0], [1.2]]).any(axis=0).all()]
+    sag = lay.finish(pr.model, corners, "load_cell")  # the plate on its four corners: a sagging middle
+    assert len(corners) == 4 and sag.violation == 0.0  # it holds the plate, every cell in compression
+    assert np.isfinite(sag.deflection) and sag.deflection_excess > 0  # but it bends it beyond the limit
 
 
 # ----------------------------------------------------------------------------- admissibility over the whole region
