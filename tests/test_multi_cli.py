@@ -386,6 +386,16 @@ def test_localize_by_id_follows_robots_put_down_and_lifted_off(tmp_path, window,
     figures = json.loads(res.stdout)["robots"]
     assert figures["r2"]["n"] == len(t_est) and figures["r1"]["n"] == 51
     assert figures["r1"]["position_rmse_converged"] < 0.005
+    if window.endswith(":"):
+        return
+    # A controls file cut short of its robot's frames on the floor is refused, not taken as "held still".
+    short = tmp_path / "r1_short.csv"
+    short.write_text("".join((run / "controls_r1.csv").read_text().splitlines(keepends=True)[:21]))
+    res = invoke("localize", TWO, run / "frames.csv", "--controls", f"r1={short}",
+                 "--controls", f"r2={run / 'controls_r2.csv'}", "--particles", "300", "--seed", "5",
+                 "--out", tmp_path / "est2")  # fmt: skip
+    assert res.exit_code == 1 and not (tmp_path / "est2").exists()
+    assert f"--controls r1={short}: robot 'r1' was on the floor for 31 frames without a command" in res.stderr
 
 
 def test_present_windows_out_of_the_run_are_refused(tmp_path):

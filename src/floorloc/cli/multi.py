@@ -146,6 +146,32 @@ def estimate_files(results: dict, out: Path, comment: str) -> dict[str, str]:
     return files
 
 
+#: Frames a robot may be tracked without a command (its controls file covering its frames on the floor only): the
+#: track's birth and death are detected within a frame or two of the put-down and lift-off.
+UNCOVERED_FRAMES = 2
+
+
+def uncovered_controls(t: np.ndarray, u: dict, results: dict, controls: dict) -> None:
+    """Refuse a controls file that stops short of its robot's frames on the floor.
+
+    t: (T,) frame times [s]; u: id -> (T, 2) commands per frame (NaN rows outside the file) or None; results:
+    id -> the robot's track (its ``t``: the frames it was on the floor).  A file may cover only its robot's frames
+    on the floor (``simulate --present``), not fewer: FloorlocError naming the robot, the file and the first
+    frame it was tracked without a command, when more than UNCOVERED_FRAMES are.
+    """
+    for rid, cmds in u.items():
+        if cmds is None or rid not in results or len(results[rid].t) == 0:
+            continue
+        k = np.searchsorted(t, results[rid].t)
+        bare = k[np.isnan(cmds[np.clip(k, 0, len(t) - 1), 0])]
+        if len(bare) > UNCOVERED_FRAMES:
+            raise FloorlocError(
+                f"--controls {rid}={controls[rid]}: robot {quote(rid)} was on the floor for {len(bare)} frames "
+                f"without a command, from frame {int(bare[0])} (t = {t[bare[0]]:.6g} s): its controls must cover "
+                "every frame it is on the floor"
+            )
+
+
 def localize_several(cfg, frames, controls, robots, method, seed, out, opts) -> None:
     """``floorloc localize`` for several robots: a [[robots]] config (each with its controls or none), or
     ``--robots auto`` (the config's [robot] type, put down and lifted off at unknown times)."""
@@ -200,6 +226,7 @@ def localize_several(cfg, frames, controls, robots, method, seed, out, opts) -> 
         from floorloc.filters.multi import localize_many
 
         results = localize_many(fl, robot_specs(fl), rec.t, rec.readings, u, opts, rng)
+        uncovered_controls(rec.t, u, results, controls)
     elapsed = time.perf_counter() - t0
     how = "--robots auto" if auto else "--robots config"
     files = estimate_files(results, Path(out), f"floorloc {__version__} localize {how} --seed {seed}")
