@@ -19,7 +19,8 @@ TINY = 'methods = ["cop"]\nseeds = 2\nduration = 0.5\n'
 #: name: (spec text, the line's message).  Each is refused before anything is made.
 SPECS = {
     "a config that is not a name": ("configs = [123]\n", "s.toml: configs: expected names (strings), got 123"),
-    "a method that is not a name": ('methods = [["pf"]]\n', "s.toml: methods: expected names (strings), got ['pf']"),
+    "a method that is not a name": ('methods = [["pf"]]\n', 's.toml: methods: expected names (strings), got ["pf"]'),
+    "an unknown method": ('methods = ["pff"]\n', 's.toml: methods: unknown "pff" (expected one of'),
     "a sweep of numbers": ("sweep = [5]\n", "s.toml: sweep[0]: expected a [[sweep]] table (got 5)"),
     "a sweep of a list": ("sweep = [[]]\n", "s.toml: sweep[0]: expected a [[sweep]] table (got [])"),
     "a sweep of nothing": ("sweep = []\n", "s.toml: sweep: expected [[sweep]] tables (got [])"),
@@ -29,6 +30,10 @@ SPECS = {
     "a NaN duration": ("duration = nan\n", "s.toml: duration: expected seconds > 0 (got nan)"),
     "a duration under a frame": ("duration = 0.01\n", "s.toml: duration: 0.01 s at 20 Hz is less than one frame"),
     "a fractional particle count": ("particles = [1e11]\n", "s.toml: particles: expected a list of counts >= 2"),
+    "a particle count of true": (
+        "particles = [true]\n",
+        "s.toml: particles: expected a list of counts >= 2 (got [true])",
+    ),
     "a cloud too large": (
         "particles = [100000000000]\n",
         "s.toml: particles: 100,000,000,000 particles need about",
@@ -54,8 +59,12 @@ def test_a_bad_spec_is_one_line_and_makes_nothing(case, tmp_path):
 #: name: (results.csv's bytes, the line's message).  The folder is left as it was.
 RESULTS = {
     "foreign columns": (b"a,b,c\n1,2,3\n", "results.csv: not a sweep's results (its columns differ)"),
-    "binary": (bytes(range(256)) * 4, "results.csv: not a text file (it holds NUL bytes)"),
-    "not UTF-8": (HEADER.encode() + b"\xff\xfe,x\n", f"results.csv: not UTF-8 text (byte {len(HEADER)})"),
+    "binary": (bytes(range(256)) * 4, "results.csv: not text (a NUL byte at byte 0), expected a sweep's results"),
+    "not UTF-8": (
+        HEADER.encode() + b"\xff\xfe,x\n",
+        f"results.csv: not UTF-8 text (byte {len(HEADER)} is 0xff), expected a sweep's results; give another --out",
+    ),
+    "a cut foreign line": (b"a,b,c", "results.csv: not a sweep's results (its columns differ)"),  # not dropped
     "a short row": (HEADER.encode() + b"k,paper_sim.toml,figure8\n", "results.csv:2: 3 fields, expected 19"),
     "a row of words": (
         HEADER.encode() + b"k,c,t,s,m,many,d,s" + b",x" * 11 + b"\n",
@@ -76,6 +85,17 @@ def test_a_foreign_results_file_is_one_line_and_left_alone(case, tmp_path):
     assert listing(tmp_path) == before and (tmp_path / "out" / sweep.RESULTS).read_bytes() == data
 
 
+def test_a_large_foreign_results_file_is_refused_from_its_first_line(tmp_path):
+    (tmp_path / "s.toml").write_text(TINY)
+    (tmp_path / "out").mkdir()
+    path = tmp_path / "out" / sweep.RESULTS
+    path.write_bytes(b"a,b,c\n" + b"1,2,3\n" * 1000)
+    os.truncate(path, 1 << 28)  # 256 MiB, the rest a hole of NUL bytes: read whole, it is refused as binary
+    res = invoke("sweep", tmp_path / "s.toml", "--out", tmp_path / "out")
+    assert_one_line(res, 1, "results.csv: not a sweep's results (its columns differ); give another --out")
+    assert path.stat().st_size == 1 << 28
+
+
 def test_a_fifo_as_results_file_is_refused_not_read(tmp_path):
     (tmp_path / "s.toml").write_text(TINY)
     (tmp_path / "out").mkdir()
@@ -91,6 +111,7 @@ def test_a_second_sweep_into_a_folder_in_use_is_refused(tmp_path):
     with sweep.locked(tmp_path / "out"):  # as a sweep running in another process holds it
         res = invoke("sweep", tmp_path / "s.toml", "--out", tmp_path / "out", "--workers", "1")
         assert_one_line(res, 1, f"another sweep is writing into this folder (process {os.getpid()})")
+        assert res.stdout == ""  # the plan line is not printed before the lock is taken
         assert (tmp_path / "out" / sweep.RESULTS).read_text() == HEADER  # no task run, none twice
     assert not (tmp_path / "out" / sweep.LOCK).exists()
 

@@ -213,11 +213,25 @@ def test_a_row_cut_mid_write_is_dropped_and_its_task_run_again(local, tmp_path, 
     whole = (tmp / "out" / sweep.RESULTS).read_bytes().splitlines(keepends=True)[:5]  # header + the 4 rows
     (out / sweep.RESULTS).write_bytes(b"".join(whole)[:-30])  # the last row cut 30 bytes before its end
     assert set(sweep.finished_rows(out)) == {t.key for t in tasks[:3]}  # a cut row is not a row
-    with caplog.at_level(logging.WARNING, "floorloc.sweep"):
+    with caplog.at_level(logging.WARNING, "floorloc"):
         again, ran = sweep.run_sweep(tasks, out, workers=1)
-    assert ran == 1 and "dropped a cut last line" in caplog.text
+    said = [r.getMessage() for r in caplog.records if r.levelno >= logging.WARNING]
+    assert ran == 1 and said == [
+        f"{out / sweep.RESULTS}: its last line was cut short ({len(whole[-1]) - 30} bytes with no newline after "
+        "them: a write that did not finish): dropped before appending"
+    ]
     assert _assert_whole_rows(out) == [t.key for t in tasks]  # each once, the cut one run again and whole
     assert _figures(again) == _figures(rows)
+
+
+def test_a_cut_header_is_dropped_and_written_whole(local, tmp_path, monkeypatch):
+    tmp, tasks, _, _ = local
+    monkeypatch.setenv("FLOORLOC_CACHE_DIR", str(tmp / "cache"))
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / sweep.RESULTS).write_text(",".join(sweep.TASK_COLUMNS)[:20])  # a sweep stopped writing its header
+    _, ran = sweep.run_sweep(tasks[3:], out, workers=1)
+    assert ran == 1 and _assert_whole_rows(out) == [tasks[3].key]
 
 
 def test_a_workers_warning_names_its_task(local, tmp_path, monkeypatch, caplog):
@@ -248,6 +262,14 @@ def test_the_sweep_shows_a_progress_bar_and_a_line_per_group(local, tmp_path, mo
     assert "4/4" in res.stderr and "tasks/s" in res.stderr  # done / total, the rate (and the time left)
     assert "done: white on paper_sim.toml, figure8, 1 s, 300 particles (4 tasks)" in res.stderr
     assert res.stdout.startswith("4 tasks, 4 to run on 1 local worker, 0 already in")
+
+
+def test_a_group_of_one_task_is_one_task(local, tmp_path, monkeypatch):
+    monkeypatch.setenv("FLOORLOC_CACHE_DIR", str(local[0] / "cache"))
+    (tmp_path / "one.toml").write_text('methods = ["cop"]\nseeds = 1\nduration = 1.0\n')
+    res = CliRunner().invoke(cli, ["sweep", str(tmp_path / "one.toml"), "--out", str(tmp_path / "o")])
+    assert res.exit_code == 0, res.output
+    assert res.stderr == "done: white on paper_sim.toml, figure8, 1 s, config's particles (1 task)\n"
 
 
 def _start(tmp: Path, spec: str, out: Path, *args: str) -> subprocess.Popen:

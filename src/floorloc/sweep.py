@@ -138,9 +138,23 @@ def load_spec(path: str | os.PathLike) -> list[Task]:
 
 
 def _shown(v) -> str:
-    """A value of the spec as a message quotes it: its repr, cut to 60 characters."""
-    text = repr(v)
+    """A value of the spec as a message quotes it: in TOML, as it could be written (``[true]``, ``"pf"``),
+    cut to 60 characters."""
+    text = _toml(v)
     return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _toml(v) -> str:
+    """``v`` (a value tomllib read) as an inline TOML value: tomli_w writes each scalar and key, arrays and
+    tables are written on one line (tomli_w would spread them over several)."""
+    import tomli_w
+
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml(x) for x in v) + "]"
+    if isinstance(v, dict):
+        keys = [tomli_w.dumps({k: 0}).rpartition(" = ")[0] for k in v]  # quoted where not bare
+        return "{" + ", ".join(f"{k} = {_toml(x)}" for k, x in zip(keys, v.values())) + "}"
+    return tomli_w.dumps({"v": v}).partition(" = ")[2].rstrip("\n")
 
 
 def _group_tasks(path: Path, where: str, g: dict, configs: dict) -> list[Task]:
@@ -162,7 +176,7 @@ def _group_tasks(path: Path, where: str, g: dict, configs: dict) -> list[Task]:
             if not isinstance(x, str) or not x:
                 raise FloorlocError(f"{path}: {where}{key}: expected names (strings), got {_shown(x)}")
             if allowed is not None and x not in allowed:
-                raise FloorlocError(f"{path}: {where}{key}: unknown {x!r} (expected one of {', '.join(allowed)})")
+                raise FloorlocError(f"{path}: {where}{key}: unknown {_shown(x)} (expected one of {', '.join(allowed)})")
         return v
 
     cfgs = names("configs", None if "configs" in g else ["paper_sim.toml"], None)
@@ -244,7 +258,7 @@ def _load_floor(path: Path, where: str, name: str):
 
         shipped = _shipped(name)
         if not shipped.exists():
-            raise FloorlocError(f"{path}: {where}configs: no file {name!r} beside the spec nor a shipped example")
+            raise FloorlocError(f"{path}: {where}configs: no file {_toml(name)} beside the spec nor a shipped example")
         local = shipped
     try:
         cfg = load_config(local)
@@ -306,47 +320,41 @@ def finished_rows(out_dir: str | os.PathLike) -> dict[str, dict]:
 
     A last line without its newline (cut by a stop mid-write) is not a row.  FloorlocError (one line naming
     the file, and the line where it is one) when results.csv is not a regular file, not text, or not a
-    sweep's: other columns, a row of another length, a value that is not of its column's type."""
-    return _read_results(Path(out_dir) / RESULTS)[0]
+    sweep's: other columns (told from its first bytes: a large foreign file is not read whole), a row of
+    another length, a value that is not of its column's type."""
+    from floorloc.io.files import read_text
 
-
-def _read_results(path: Path) -> tuple[dict[str, dict], int | None]:
-    """(``finished_rows``, the byte offset of a cut last line or None)."""
+    path = Path(out_dir) / RESULTS
     try:
         st = os.stat(path)
     except FileNotFoundError:
-        return {}, None
-    if not stat.S_ISREG(st.st_mode):
+        return {}
+    if not stat.S_ISREG(st.st_mode):  # a FIFO would be read_text's, but reading it would wait for a writer
         raise FloorlocError(f"{path}: not a regular file (a sweep reads its results back); give another --out")
-    with open(path, "rb") as fh:
-        data = fh.read()
-    if b"\0" in data:
-        raise FloorlocError(f"{path}: not a text file (it holds NUL bytes); give another --out")
-    try:
-        text = data.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise FloorlocError(f"{path}: not UTF-8 text (byte {exc.start}); give another --out") from None
-    cut = None
-    if text and not text.endswith("\n"):
-        cut = data.rfind(b"\n") + 1
-        text = text[: text.rfind("\n") + 1]
+
+    def refused(message: str) -> FloorlocError:
+        return FloorlocError(f"{message}; give another --out")
+
     columns = TASK_COLUMNS + RESULT_COLUMNS
-    lines = text.splitlines(keepends=True)
-    if not lines:
-        return {}, cut
-    if lines[0].rstrip("\r\n") != ",".join(columns):
-        raise FloorlocError(f"{path}: not a sweep's results (its columns differ); give another --out")
+    header = ",".join(columns)
+    head = read_text(path, refused, "a sweep's results", limit=len(header) + len("\ufeff\r\n".encode()))
+    first, newline, _ = head.partition("\n")
+    if not (first.rstrip("\r") == header if newline else header.startswith(first)):  # no newline: a cut header
+        raise refused(f"{path}: not a sweep's results (its columns differ)")
+    lines = read_text(path, refused, "a sweep's results").splitlines(keepends=True)
+    if lines and not lines[-1].endswith("\n"):
+        lines.pop()  # cut short: not a row (``open_append`` drops it before a sweep appends)
     done = {}
     for lineno, values in enumerate(csv.reader(lines[1:]), start=2):
         if len(values) != len(columns):
-            raise FloorlocError(f"{path}:{lineno}: {len(values)} fields, expected {len(columns)}; give another --out")
+            raise refused(f"{path}:{lineno}: {len(values)} fields, expected {len(columns)}")
         try:
             row = _typed(dict(zip(columns, values)))
         except ValueError as exc:
-            raise FloorlocError(f"{path}:{lineno}: not a sweep's row ({exc}); give another --out") from None
+            raise refused(f"{path}:{lineno}: not a sweep's row ({exc})") from None
         if row["seconds"] is not None:
             done[row["task"]] = row
-    return done, cut
+    return done
 
 
 def _typed(r: dict) -> dict:
@@ -469,28 +477,30 @@ def run_sweep(
     client=None,
     progress: Callable[[int, int], None] | None = None,
     group_done: Callable[[str, int], None] | None = None,
+    plan: Callable[[int, int], None] | None = None,
 ) -> tuple[list[dict], int]:
     """Run the tasks not yet in ``out_dir/results.csv`` and append their rows as each ends.
 
     workers: local processes (1: in this process; never more than there are tasks to run); client: a
-    dask.distributed Client (``connect``) to run them on instead.  progress(done, total) once before the
-    first task and after each; group_done(label, tasks) when the last task of a group (``Task.group``)
-    ends.  -> (every task's row in task order, how many ran now).  ``out_dir`` is made if missing and
-    ``locked`` while the sweep runs; a cut last line of results.csv is dropped first.
-    KeyboardInterrupt (or any error) cancels the pending tasks and ends the local workers before it goes
-    on; every row written is whole.
+    dask.distributed Client (``connect``) to run them on instead.  plan(to_run, workers) once the folder is
+    locked and results.csv read, before anything runs: how many tasks are not done, on how many local
+    processes (at least 1).  progress(done, total) once before the first task and after each;
+    group_done(label, tasks) when the last task of a group (``Task.group``) ends.  -> (every task's row in
+    task order, how many ran now).  ``out_dir`` is made if missing and ``locked`` while the sweep runs (a
+    sweep already there is refused before any callback); a cut last line of results.csv is dropped
+    (``open_append``) and its task run again.  KeyboardInterrupt (or any error) cancels the pending tasks
+    and ends the local workers before it goes on; every row written is whole.
     """
     from floorloc.io.files import open_append
 
     Path(out_dir).mkdir(parents=True, exist_ok=True)
     path = Path(out_dir) / RESULTS
     with locked(out_dir):
-        done, cut = _read_results(path)
-        if cut is not None:
-            os.truncate(path, cut)
-            log.warning("%s: dropped a cut last line (a row being written when a sweep stopped)", path)
+        done = finished_rows(out_dir)
         pending = [t for t in tasks if t.key not in done]
-        new = not path.exists() or path.stat().st_size == 0
+        workers = max(1, min(workers, len(pending)))
+        if plan is not None:
+            plan(len(pending), workers)
         report = progress or (lambda d, n: None)
         total, count = len(tasks), len(tasks) - len(pending)
         left: dict[str, int] = {}
@@ -499,10 +509,10 @@ def run_sweep(
         size = dict(left)
         by_key = {t.key: t for t in pending}
         report(count, total)
-        with open_append(path, sync_every=0.0) as out:
-            if new:
+        with open_append(path, sync_every=0.0) as out:  # a cut last line dropped, with a warning
+            if out.size == 0:
                 out.write(",".join(TASK_COLUMNS + RESULT_COLUMNS) + "\n")
-            for row, messages in _results(pending, min(workers, len(pending)), client):
+            for row, messages in _results(pending, workers, client):
                 for m in messages:
                     log.warning("task %s: %s", row["task"], m)
                 out.write(_csv_line([_text(row[k]) for k in TASK_COLUMNS + RESULT_COLUMNS]))

@@ -322,21 +322,24 @@ def sweep_command(ctx, spec, out, workers, scheduler):
         raise click.UsageError("give --workers or --scheduler, not both")
     check_output_dir(out, "--out", files=(sweep.RESULTS, sweep.TABLE))
     tasks = sweep.load_spec(spec)  # every task checked: a refused one leaves nothing behind
-    done = sweep.finished_rows(out)  # a foreign results.csv is refused before any work
-    pending = sum(t.key not in done for t in tasks)
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-    n = min(workers or cores, max(pending, 1))
     client = sweep.connect(scheduler) if scheduler else None
-    where = f"the Dask scheduler {scheduler}" if client else f"{n} local worker{'s' if n > 1 else ''}"
-    click.echo(
-        f"{len(tasks)} tasks, {pending} to run on {where}, {len(tasks) - pending} already in {out / sweep.RESULTS}"
-    )
+
+    def plan(pending: int, n: int) -> None:  # the folder locked, results.csv read (a foreign one refused)
+        where = f"the Dask scheduler {scheduler}" if client else f"{n} local worker{'s' if n > 1 else ''}"
+        click.echo(
+            f"{len(tasks)} tasks, {pending} to run on {where}, {len(tasks) - pending} already in {out / sweep.RESULTS}"
+        )
+
+    def group_done(label: str, k: int) -> None:
+        bar.note(f"done: {label} ({k} task{'s' if k > 1 else ''})")
+
     stop = Interrupted()
     bar = CountProgress("sweep")
     try:
         with stop, bar:
             rows, ran = sweep.run_sweep(
-                tasks, out, n, client, progress=bar.update, group_done=lambda g, k: bar.note(f"done: {g} ({k} tasks)")
+                tasks, out, workers or cores, client, progress=bar.update, group_done=group_done, plan=plan
             )
     except KeyboardInterrupt:
         left = "" if bar.done is None else f"{bar.done} of {len(tasks)} tasks in {out / sweep.RESULTS}, "

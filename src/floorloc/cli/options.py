@@ -217,18 +217,20 @@ class LazyProgress:
         return False
 
 
-def progress_bar(total: int, label: str):
-    """A transient rich progress bar on stderr."""
+def progress_bar(total: int, label: str, rate: str | None = None):
+    """A transient rich progress bar on stderr; ``rate``: the unit of a rate column ('N tasks/s'), if any."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
+    console = Console(stderr=True)
     return Progress(
         TextColumn(label),
         BarColumn(),
         MofNCompleteColumn(),
+        *([_Rate(rate)] if rate else []),
         TimeRemainingColumn(),
-        console=Console(stderr=True),
+        console=console,
         transient=True,
-        disable=not Console(stderr=True).is_terminal,  # a log or a pipe gets no bar (and no empty line)
+        disable=not console.is_terminal,  # a log or a pipe gets no bar (and no empty line)
     )
 
 
@@ -271,41 +273,32 @@ class Interrupted:
 class CountProgress:
     """A bar on stderr of tasks done of a total, with their rate and the time left (on a terminal; nothing
     elsewhere), and ``note``\\ s: lines on stderr above it.  ``update(done, total)``: the first call sets
-    where it starts."""
+    where it starts and shows the bar, so that what is printed before it (or an error) is printed alone."""
 
     def __init__(self, label: str, unit: str = "tasks"):
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-
-        self.console = Console(stderr=True)
+        self.label, self.unit = label, unit
         self.done = None
-        self.bar = Progress(
-            TextColumn(label),
-            BarColumn(),
-            MofNCompleteColumn(),
-            _Rate(unit),
-            TimeRemainingColumn(),
-            console=self.console,
-            transient=True,
-            disable=not self.console.is_terminal,  # a log or a pipe gets no bar (and no empty line)
-        )
-        self.task = None
+        self.bar, self.task = None, None
 
     def __enter__(self):
-        self.bar.__enter__()
         return self
 
     def update(self, done: int, total: int) -> None:
-        if self.task is None:
+        if self.bar is None:
+            self.bar = progress_bar(total, self.label, rate=self.unit)
+            self.bar.__enter__()
             self.task = self.bar.add_task("", total=total, completed=done)
         else:
             self.bar.update(self.task, completed=done, total=total)
         self.done = done
 
     def note(self, text: str) -> None:
-        self.console.print(text, markup=False, highlight=False, soft_wrap=True)
+        console = self.bar.console if self.bar is not None else Console(stderr=True)
+        console.print(text, markup=False, highlight=False, soft_wrap=True)
 
     def __exit__(self, *exc):
-        self.bar.__exit__(*exc)
+        if self.bar is not None:
+            self.bar.__exit__(*exc)
         return False
 
 

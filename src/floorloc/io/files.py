@@ -279,7 +279,10 @@ def _not_readable(mode: int, what: str) -> str | None:
 
 
 def read_text(
-    path: str | os.PathLike, error: Callable[[str], Exception] = FloorlocError, what: str = "a text file"
+    path: str | os.PathLike,
+    error: Callable[[str], Exception] = FloorlocError,
+    what: str = "a text file",
+    limit: int | None = None,
 ) -> str:
     """A text input's contents (UTF-8; a byte-order mark, as Excel and Windows editors write, is dropped).
 
@@ -287,6 +290,8 @@ def read_text(
     and refused at the first chunk that is not text: a NUL byte (``/dev/zero``, an image, a compressed file)
     or bytes that are not UTF-8 (``/dev/urandom``), naming the byte's offset.  Every failure is ``error`` with
     one line naming the path.
+    limit: read only the first ``limit`` bytes [B] (a header to check before a file that may be huge is read
+    whole); a character cut at the limit is left out.
     """
     src = os.fspath(path)
     check_input_file(path, error, what)
@@ -298,7 +303,7 @@ def read_text(
             why = _not_readable(os.fstat(fh.fileno()).st_mode, what)  # replaced since the check
             if why:
                 raise error(f"{src}: {why}")
-            while chunk := fh.read(_READ_CHUNK):
+            while chunk := fh.read(_READ_CHUNK if limit is None else min(_READ_CHUNK, limit - offset)):
                 nul = chunk.find(b"\0")
                 if nul >= 0:
                     raise error(f"{src}: not text (a NUL byte at byte {offset + nul:,}), expected {what}")
@@ -307,6 +312,8 @@ def read_text(
                 except UnicodeDecodeError as exc:
                     raise error(f"{src}: not UTF-8 text ({_bad_byte(chunk, exc, offset)}), expected {what}") from None
                 offset += len(chunk)
+            if limit is not None and offset >= limit:
+                return "".join(parts)
             try:
                 parts.append(decoder.decode(b"", final=True))
             except UnicodeDecodeError:
