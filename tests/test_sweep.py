@@ -4,6 +4,7 @@ SIGTERM, or the parent killed) leaves no worker running and only whole rows, and
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -27,15 +28,17 @@ particles = [300]
 seeds = [0, {stop}]
 duration = 1.0
 """
-#: Tasks slow enough that a signal sent when the first row is written finds most of them still to run.
+#: Tasks slow enough that a sweep killed when the first row is written finds most of them still to run (the
+#: Ctrl-C tests hold all but the first at a gate: ``sweep_gate``).
 SLOW = """configs = ["paper_sim.toml"]
 methods = ["pf"]
 particles = [1000]
 seeds = 8
 duration = 2.0
 """
-#: The command line in a child process (this checkout's floorloc).
+#: The command line in a child process (this checkout's floorloc), and the same with its tasks at a gate.
 FLOORLOC = [sys.executable, "-c", "from floorloc.cli import main; main()"]
+GATED = [sys.executable, "-c", "import sweep_gate; sweep_gate.install(); from floorloc.cli import main; main()"]
 #: A bound on any wait of these tests [s], so that a broken stop fails instead of hanging the suite.
 DEADLINE = 120.0
 
@@ -50,8 +53,23 @@ def _figures(rows):
     return [{k: v for k, v in r.items() if k != "seconds"} for r in rows]
 
 
-def _env(cache: Path) -> dict:
-    return os.environ | {"PYTHONPATH": str(ROOT / "src"), "FLOORLOC_CACHE_DIR": str(cache)}
+def _env(cache: Path, gate: Path | None = None) -> dict:
+    """A child's environment: this checkout's floorloc, the influence fields in ``cache``, and the tasks of
+    a GATED sweep held while the file ``gate`` exists (``sweep_gate``, imported from this folder)."""
+    env = {"PYTHONPATH": os.pathsep.join([str(ROOT / "src"), str(ROOT / "tests")]), "FLOORLOC_CACHE_DIR": str(cache)}
+    return os.environ | env | ({"FLOORLOC_TEST_GATE": str(gate)} if gate else {})
+
+
+@contextlib.contextmanager
+def _closed(gate: Path):
+    """The gate closed while the block runs: the first task goes through, the others wait.  Opened after it
+    (a failing test too), so that no held task is left waiting."""
+    gate.write_text("")
+    try:
+        yield
+    finally:
+        gate.unlink(missing_ok=True)
+        Path(f"{gate}.first").unlink(missing_ok=True)
 
 
 def _wait(what, until, proc=None):
@@ -111,7 +129,7 @@ def scheduler(local):
 
     tmp = local[0]
     dask = str(Path(sys.executable).parent / "dask")
-    env, info = _env(tmp / "cache"), tmp / "scheduler.json"
+    env, info = _env(tmp / "cache", gate=tmp / "gate"), tmp / "scheduler.json"
     started = []
     try:
         log = open(tmp / "dask.log", "wb")  # noqa: SIM115 (closed below)
@@ -272,14 +290,15 @@ def test_a_group_of_one_task_is_one_task(local, tmp_path, monkeypatch):
     assert res.stderr == "done: white on paper_sim.toml, figure8, 1 s, config's particles (1 task)\n"
 
 
-def _start(tmp: Path, spec: str, out: Path, *args: str) -> subprocess.Popen:
-    """The sweep CLI in its own process group, stdout to a file (as a user's log): -> the process."""
+def _start(tmp: Path, spec: str, out: Path, *args: str, gate: Path | None = None) -> subprocess.Popen:
+    """The sweep CLI in its own process group, stdout to a file (as a user's log), its tasks held at ``gate``
+    if given: -> the process."""
     path = tmp / "slow.toml"
     path.write_text(spec)
     with open(tmp / "stdout.txt", "wb") as stdout, open(tmp / "stderr.txt", "wb") as stderr:
         return subprocess.Popen(
-            [*FLOORLOC, "sweep", str(path), "--out", str(out), *args],
-            env=_env(tmp / "cache"),
+            [*(FLOORLOC if gate is None else GATED), "sweep", str(path), "--out", str(out), *args],
+            env=_env(tmp / "cache", gate),
             stdout=stdout,
             stderr=stderr,
             start_new_session=True,
@@ -311,19 +330,20 @@ def test_ctrl_c_stops_the_pool_and_every_worker_and_the_rerun_completes(local, t
     tmp_cache = local[0] / "cache"
     (tmp_path / "cache").symlink_to(tmp_cache)
     out = tmp_path / "out"
-    proc = _start(tmp_path, SLOW, out, "--workers", "2")
-    try:
-        _wait("first line on stdout", lambda: (tmp_path / "stdout.txt").read_text().endswith("\n"), proc)
-        assert (
-            tmp_path / "stdout.txt"
-        ).read_text() == f"8 tasks, 8 to run on 2 local workers, 0 already in {out / sweep.RESULTS}\n"
-        _wait("first row", lambda: _rows_written(out) >= 1, proc)
-        workers = [p.pid for p in psutil.Process(proc.pid).children(recursive=True)]
-        assert len(workers) >= 2
-        os.killpg(proc.pid, signal.SIGINT)  # as a terminal's Ctrl-C: to the whole group
-        proc.wait(DEADLINE)
-    finally:
-        _stop(proc)
+    with _closed(tmp_path / "gate"):  # one task ends; the signal finds the 7 others running or waiting
+        proc = _start(tmp_path, SLOW, out, "--workers", "2", gate=tmp_path / "gate")
+        try:
+            _wait("first line on stdout", lambda: (tmp_path / "stdout.txt").read_text().endswith("\n"), proc)
+            assert (
+                tmp_path / "stdout.txt"
+            ).read_text() == f"8 tasks, 8 to run on 2 local workers, 0 already in {out / sweep.RESULTS}\n"
+            _wait("first row", lambda: _rows_written(out) >= 1, proc)
+            workers = [p.pid for p in psutil.Process(proc.pid).children(recursive=True)]
+            assert len(workers) >= 2
+            os.killpg(proc.pid, signal.SIGINT)  # as a terminal's Ctrl-C: to the whole group
+            proc.wait(DEADLINE)
+        finally:
+            _stop(proc)
     assert proc.returncode == 130
     err = (tmp_path / "stderr.txt").read_text().splitlines()
     assert (
@@ -333,7 +353,7 @@ def test_ctrl_c_stops_the_pool_and_every_worker_and_the_rerun_completes(local, t
     )
     _wait("workers to end", lambda: not any(_alive(p) for p in workers))
     before = _assert_whole_rows(out)
-    assert 1 <= len(before) < 8 and not (out / sweep.LOCK).exists()
+    assert len(before) == 1 and not (out / sweep.LOCK).exists()
     monkeypatch.setenv("FLOORLOC_CACHE_DIR", str(local[0] / "cache"))
     _resume_runs_the_rest(tmp_path, out, before, workers=1)
 
@@ -361,19 +381,20 @@ def test_a_killed_sweep_leaves_no_worker_behind_and_the_rerun_completes(local, t
 def test_ctrl_c_on_dask_cancels_the_futures_and_the_rerun_completes(local, scheduler, tmp_path, monkeypatch):
     (tmp_path / "cache").symlink_to(local[0] / "cache")
     out = tmp_path / "out"
-    proc = _start(tmp_path, SLOW, out, "--scheduler", scheduler)
-    try:
-        _wait("first row", lambda: _rows_written(out) >= 1, proc)
-        proc.send_signal(signal.SIGINT)
-        proc.wait(DEADLINE)
-    finally:
-        _stop(proc)
+    with _closed(local[0] / "gate"):  # the Dask workers' gate: one task ends, the others wait
+        proc = _start(tmp_path, SLOW, out, "--scheduler", scheduler, gate=local[0] / "gate")
+        try:
+            _wait("first row", lambda: _rows_written(out) >= 1, proc)
+            proc.send_signal(signal.SIGINT)
+            proc.wait(DEADLINE)
+        finally:
+            _stop(proc)
     assert proc.returncode == 130
     err = (tmp_path / "stderr.txt").read_text().splitlines()
     assert len(err) == 1 and err[0].startswith("error: stopped: "), err
     _wait("the scheduler to drop the sweep's tasks", lambda: not _scheduler_tasks(scheduler))
     before = _assert_whole_rows(out)
-    assert 1 <= len(before) < 8
+    assert len(before) == 1
     client = sweep.connect(scheduler)
     try:
         _resume_runs_the_rest(tmp_path, out, before, client=client)
