@@ -37,12 +37,17 @@ def colour(name: str) -> str:
     A label such as ``"pf (zoom +-2 cm)"`` takes its first word's colour; any
     other name a fixed spare colour (the same in every run and figure).
     """
-    if name in COLOURS:
-        return COLOURS[name]
+    return _looked_up(COLOURS, _SPARE, name)
+
+
+def _looked_up(table: dict, spare: tuple, name: str):
+    """``table``'s entry for ``name`` or for its first word, else a spare one fixed by the name's CRC."""
+    if name in table:
+        return table[name]
     head = name.split(maxsplit=1)[0] if name.strip() else name
-    if head in COLOURS:
-        return COLOURS[head]
-    return _SPARE[zlib.crc32(name.encode()) % len(_SPARE)]
+    if head in table:
+        return table[head]
+    return spare[zlib.crc32(name.encode()) % len(spare)]
 
 
 def _legend_beside(ax, **kw):
@@ -167,12 +172,7 @@ _SPARE_STYLES = (((0, (3, 1, 1, 1)), "P"), ((0, (1, 1)), "*"), ((0, (8, 2)), "h"
 
 def style(name: str) -> tuple:
     """(line style, marker) of a method or line kind in every figure, looked up like ``colour``."""
-    if name in STYLES:
-        return STYLES[name]
-    head = name.split(maxsplit=1)[0] if name.strip() else name
-    if head in STYLES:
-        return STYLES[head]
-    return _SPARE_STYLES[zlib.crc32(name.encode()) % len(_SPARE_STYLES)]
+    return _looked_up(STYLES, _SPARE_STYLES, name)
 
 
 _SMALLEST_WINDOW = 1e-4  # m: a zoom's least half-width, where a collapsed cloud is one point

@@ -31,7 +31,7 @@ device, and a write that fails (a full disk) is reported with the file's name, n
 Every failure is a ``FloorlocError`` (or the subclass the caller passes as ``error``) with one line that names
 the path; no ``OSError`` leaves this module.
 
-One module of about 900 lines: the checks before a command starts, the writes and the reads share one
+One module of about 930 lines: the checks before a command starts, the writes and the reads share one
 reading of what a path is (``_plan``, ``_not_readable``) and one wording of why it cannot be used (``_why``);
 split in two, each half would import the other's internals.
 """
@@ -585,6 +585,25 @@ def _writer(data: bytes) -> Callable[[BinaryIO], object]:
     return lambda fh: fh.write(data)
 
 
+def _temporary_beside(target: str, shown: str, error) -> tuple[str, int]:
+    """(path, fd) of a new temporary file beside ``target``, with the target's permission bits where it exists
+    (else the umask's): what is written there is renamed over the target once whole."""
+    folder, name = os.path.split(target)
+    tmp = os.path.join(folder, f".{name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
+    try:
+        mode = stat.S_IMODE(os.stat(target).st_mode)
+    except OSError:
+        mode = None
+    try:
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)  # the umask applies
+    except OSError as exc:
+        raise error(f"{shown}: cannot write ({_why(exc, folder)})") from None
+    if mode is not None:
+        with contextlib.suppress(OSError):
+            os.fchmod(fd, mode)
+    return tmp, fd
+
+
 class _Stage:
     """Temporary files beside their targets, renamed over them in ``commit``; ``discard`` removes leftovers."""
 
@@ -594,21 +613,10 @@ class _Stage:
         self.streams: list[tuple[str, str | int, Callable, str]] = []
 
     def add(self, target: str, write: Callable[[BinaryIO], object], shown: str) -> None:
-        folder, name = os.path.split(target)
-        tmp = os.path.join(folder, f".{name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
-        try:
-            mode = stat.S_IMODE(os.stat(target).st_mode)
-        except OSError:
-            mode = None
-        try:
-            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)  # the umask applies
-        except OSError as exc:
-            raise self.error(f"{shown}: cannot write ({_why(exc, folder)})") from None
+        tmp, fd = _temporary_beside(target, shown, self.error)
         self.pending.append((tmp, target, shown))
         try:
             with os.fdopen(fd, "wb") as fh:
-                if mode is not None:
-                    os.fchmod(fh.fileno(), mode)
                 write(fh)
                 fh.flush()
                 os.fsync(fh.fileno())
@@ -788,19 +796,7 @@ def open_staged(path: str | os.PathLike, error: type[FloorlocError] = FloorlocEr
         except OSError as exc:
             raise error(f"{shown}: cannot open for writing ({exc.strerror or exc})") from None
         return StagedFile(shown, fh, False, None, None, error)
-    folder, name = os.path.split(where)
-    tmp = os.path.join(folder, f".{name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
-    try:
-        mode = stat.S_IMODE(os.stat(where).st_mode)
-    except OSError:
-        mode = None
-    try:
-        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)  # the umask applies
-    except OSError as exc:
-        raise error(f"{shown}: cannot write ({_why(exc, folder)})") from None
-    if mode is not None:
-        with contextlib.suppress(OSError):
-            os.fchmod(fd, mode)
+    tmp, fd = _temporary_beside(where, shown, error)
     return StagedFile(shown, os.fdopen(fd, "wb", buffering=0), True, tmp, where, error)
 
 
