@@ -31,7 +31,7 @@ device, and a write that fails (a full disk) is reported with the file's name, n
 Every failure is a ``FloorlocError`` (or the subclass the caller passes as ``error``) with one line that names
 the path; no ``OSError`` leaves this module.
 
-One module of about 930 lines: the checks before a command starts, the writes and the reads share one
+One module of about 950 lines: the checks before a command starts, the writes and the reads share one
 reading of what a path is (``_plan``, ``_not_readable``) and one wording of why it cannot be used (``_why``);
 split in two, each half would import the other's internals.
 """
