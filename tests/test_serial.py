@@ -7,7 +7,6 @@ nothing); timings only with wide margins.
 
 from __future__ import annotations
 
-import os
 import threading
 import time
 from types import SimpleNamespace
@@ -416,26 +415,47 @@ def test_a_stuck_channel_is_named_from_0(board, reader, caplog):
     assert [r.getMessage().split(": ", 1)[1] for r in caplog.records] == ["channel 2 stuck at one count"]
 
 
-def test_a_backlog_on_the_port_is_dropped_and_counted_as_such(board):
-    board.start()
-    # The port held open by something that does not read (a serial monitor): 1,000 frames queue up, more
-    # than the pty holds, so the board still has some to send.  (A port nobody holds loses them.)
-    held = os.open(board.port, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
-    time.sleep(2.0)
-    assert board.pending_bytes > 0
-    with FrameReader(board.port, frame_timeout=TIMEOUT) as reader:
-        os.close(held)
+def test_a_backlog_on_the_port_is_dropped_and_counted_as_such():
+    """Frames that queued up on a port held open but not read (calibrate while a mass is placed) are dropped, every
+    one of them, however slowly the host reads them; the frames after follow in order."""
+    # 10x real time: the 60 frames of the backlog (3.8 kB) are made in 0.3 s, and the pty (about 20 kB) takes
+    # them and more: the board makes at most a second's worth (200 frames) at once after a stall of the host.
+    with (
+        FakeBoard(lambda t: LOAD, rng=np.random.default_rng(7), speed=10.0, noise_std=NOISE) as board,
+        FrameReader(board.port, frame_timeout=TIMEOUT) as reader,
+    ):
+        first = read(reader, 5)
+        deadline = time.monotonic() + TIMEOUT
+        while True:  # the reader does not read meanwhile
+            waiting = board.seq
+            if waiting > first[-1].seq + 60 and board.pending_bytes == 0:
+                break  # the frames after first[-1] up to waiting - 1 are on the port, readable at once (and more are to come)
+            assert time.monotonic() < deadline, "the backlog did not reach the port"
+            time.sleep(0.001)
         frame = reader.skip_backlog(timeout=TIMEOUT)
         s = reader.stats
-        assert frame is not None and s.backlog > 100 and s.skipped == 0
-        assert board.seq - frame.seq < 50  # current: at most a poll's worth of frames behind the board
+        assert frame is not None and frame.seq >= waiting - 1  # every frame waiting when it was called: dropped
+        after = first[-1].seq  # the last frame read before
+        assert s.backlog == frame.seq - after - 1 >= waiting - after - 2 and s.skipped == 0 and s.dropped == 0
         later = read(reader, 20)
     assert [f.seq for f in later] == list(range(frame.seq + 1, frame.seq + 21))
     assert reader.stats.backlog == s.backlog and reader.stats.skipped == 0 and "backlog" in s.summary()
 
 
 def test_no_backlog_is_no_backlog(board, reader):
+    """A reader that has taken every frame sent: the next one is current, and nothing is dropped."""
     board.start()
-    read(reader, 5)
+    deadline = time.monotonic() + TIMEOUT
+    while board.seq < 5:
+        assert time.monotonic() < deadline, "the board sent nothing"
+        time.sleep(0.01)
+    reader.send_command("STOP")
+    while board.streaming:
+        assert time.monotonic() < deadline, "the board did not stop"
+        time.sleep(0.01)
+    last = board.seq - 1  # the last frame the board sent
+    read_until(reader, last - 1)  # every frame but the last taken: it alone is on the port (or queued)
     frame = reader.skip_backlog(timeout=TIMEOUT)
-    assert frame is not None and reader.stats.backlog < 10  # a reader that keeps up has at most a read's worth
+    assert frame is not None and frame.seq == last and reader.stats.backlog == 0
+    reader.send_command("START")
+    assert [f.seq for f in read(reader, 5)] == list(range(last + 1, last + 6)) and reader.stats.backlog == 0

@@ -20,6 +20,7 @@ import contextlib
 import dataclasses
 import logging
 import re
+import select
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -44,8 +45,9 @@ POLL = 0.05
 READ_CHUNK = 1 << 16
 #: Most bytes one ``latest()`` drains before it answers (a flood cannot keep it draining forever).
 DRAIN_LIMIT = 1 << 20
-#: Frames arriving this many times faster than the board's clock made them are a backlog, not the live stream
-#: (a backlog comes at the port's speed, 1000x and more; a fake board runs at most a few tens of times real time).
+#: Frames that come after a wait this many times faster than the board's clock made them are still a backlog (a
+#: board's buffer emptying at the port's speed, 1000x and more; a fake board runs at most a few tens of times real
+#: time).  What is readable at once is a backlog whatever its pace (``FrameReader.skip_backlog``).
 BACKLOG_SPEEDUP = 50.0
 #: Longest ``skip_backlog`` keeps dropping [s] (a board that floods without end cannot hold it forever).
 BACKLOG_LIMIT = 5.0
@@ -213,12 +215,16 @@ class FrameReader:
     def skip_backlog(self, timeout: float | None = None, limit: float = BACKLOG_LIMIT) -> Frame | None:
         """The first current frame, after dropping the frames that were already waiting on the port.
 
-        A port opened on a board that has been sending holds a backlog (the OS's and the board's buffers): it
-        arrives far faster than the board's clock made it.  Frames are dropped while the newest one received
-        is more than a couple of frame periods ahead, on the board's clock, of what BACKLOG_SPEEDUP times the
-        host time since the previous one allows; they are counted in ``stats.backlog``, not ``skipped``.  The
-        frame returned carries the event flags (dropped, reset, gap, corrupted) of those it passed over.
-        Waits up to ``timeout`` s (None: until one comes) for a first frame; None on timeout or stop.
+        A port held open but not read, or opened on a board that has been sending, holds a backlog: the OS's
+        buffer (pyserial discards what it held at the opening, not what was still on its way) and what the
+        board still had to send.  A backlog is there without waiting.  Frames are dropped while (a) more are
+        readable at once, without waiting (whatever the host's pace: a slow host only reads them later), or
+        (b) what comes within a poll once the port is empty is more than a couple of frame periods ahead, on
+        the board's clock, of what BACKLOG_SPEEDUP times the host time since the previous frame allows (a
+        board's own buffer still emptying at the port's speed).  They are counted in ``stats.backlog``, not
+        ``skipped``.  The frame returned carries the event flags (dropped, reset, gap, corrupted) of those
+        it passed over.  Waits up to ``timeout`` s (None: until one comes) for a first frame; None on
+        timeout or stop.
         """
         held = self.read_frame(timeout)
         if held is None:
@@ -228,19 +234,18 @@ class FrameReader:
         while not self._stop.is_set() and self._clock() - start < limit:
             self._drain()
             if not self._queue:
-                self._pump(block=True)  # what comes within a poll tells a backlog from the live stream
+                self._pump(block=True)  # the port is empty: what comes within a poll tells the rest
                 self._drain()
-            if not self._queue:
-                break  # nothing more within a poll: the held frame was current
-            newest = self._queue[-1]
-            board_s = ((newest.board_ms - held.board_ms) % WRAP) / 1000.0
-            host_s = max(newest.host_time - held.host_time, 0.0)
-            period = board_s / len(self._queue)
-            if board_s <= BACKLOG_SPEEDUP * host_s + 2 * period:
-                break  # frames come about as fast as the board makes them: caught up
+                if not self._queue:
+                    break  # nothing more within a poll: the held frame was current
+                newest = self._queue[-1]
+                board_s = ((newest.board_ms - held.board_ms) % WRAP) / 1000.0
+                host_s = max(newest.host_time - held.host_time, 0.0)
+                if board_s <= BACKLOG_SPEEDUP * host_s + 2 * board_s / len(self._queue):
+                    break  # frames come about as fast as the board makes them: caught up
             passed += [held, *list(self._queue)[:-1]]
+            held = self._queue[-1]
             self._queue.clear()
-            held = newest
         if not passed:
             return held
         self._stats.backlog += len(passed)
@@ -346,6 +351,10 @@ class FrameReader:
             return 0
         try:
             waiting = self._serial.in_waiting
+            if not waiting and not block and _readable(self._serial):
+                # The tty's count lags what the kernel has yet to hand it (a pty's or a USB driver's buffer);
+                # poll hands it over: "readable at once" then includes it.
+                waiting = max(self._serial.in_waiting, 1)
             if waiting:
                 data = self._serial.read(min(waiting, READ_CHUNK))
             elif block:
@@ -431,6 +440,14 @@ class FrameReader:
         log.warning("%s: port back after %.2f s", self.port, now - gap.start)
         self._lost_at = None
         self._last_frame_at = now
+
+
+def _readable(port) -> bool:
+    """Whether the port has bytes to read now, by poll (ports without a file descriptor: False)."""
+    try:
+        return bool(select.select([port.fileno()], [], [], 0)[0])
+    except (AttributeError, OSError, ValueError, serial.SerialException):
+        return False
 
 
 def _close_quietly(port) -> None:
