@@ -56,7 +56,11 @@ HEADING_RMSE_BOUND = math.radians(15)
 OFFSET_TOLERANCE = 0.020  # s, the issue's
 CAMERA_BOUND = 0.5e-3  # m: the camera track against the truth it was rendered from
 SCALE_TOLERANCE = 0.01
-CLOCK_TOLERANCE = 0.003  # s: a recording's frame against the board's truth stamp of it
+#: [s]: a recording's frames against the board's truth stamps of them: one constant (the transport delay of the
+#: frame record anchored its clock at, 1-4 ms, more on a loaded host) to this, for all but a few frames
+CLOCK_SPREAD = 0.001
+#: [s]: that constant stays within evaluate's default --max-dt, which the guide's `evaluate --gt truth.tum` uses
+CLOCK_LIMIT = 0.010
 
 
 # ----------------------------------------------------------------------------- reading the guide
@@ -357,10 +361,13 @@ def test_the_bench_path_walked_as_the_guide_says(tmp_path):
     camera_error = np.hypot(*(at[ok, :2] - gt[ok, :2]).T)
     assert ok.mean() > 0.9 and np.sqrt(np.mean(camera_error**2)) < CAMERA_BOUND
 
-    # At --speed 1 the board's truth is on the recording's clock: the same frame to its transport delay.
+    # At --speed 1 the board's truth is on the recording's clock: the same frame, later by one transport delay
+    # (how long depends on the host's pace; that it is one constant does not).
     k = np.clip(np.searchsorted(t_truth, t_est), 1, len(t_truth) - 1)
-    lag = np.minimum(np.abs(t_est - t_truth[k - 1]), np.abs(t_truth[k] - t_est))
-    assert np.mean(lag < CLOCK_TOLERANCE) > 0.95, np.percentile(lag, [50, 90, 100])
+    near = np.where(np.abs(t_est - t_truth[k - 1]) < np.abs(t_truth[k] - t_est), t_truth[k - 1], t_truth[k])
+    lag = t_est - near
+    assert np.mean(np.abs(lag - np.median(lag)) < CLOCK_SPREAD) > 0.95, np.percentile(lag, [0, 50, 90, 100])
+    assert -CLOCK_SPREAD < np.median(lag) < CLOCK_LIMIT, np.percentile(lag, [0, 50, 90, 100])
 
     # evaluate --align: the est clock + offset = the camera clock, i.e. offset = -start.
     figures = {}
@@ -386,7 +393,7 @@ def test_the_bench_path_walked_as_the_guide_says(tmp_path):
         f"walk {wall:.1f} s ({', '.join(took)}); recording RMSE after convergence {board_truth['position_rmse_converged'] * 1e3:.3f} mm, "
         f"heading {math.degrees(board_truth['heading_rmse_converged']):.3f} deg (board truth); "
         f"{camera['position_rmse_converged'] * 1e3:.3f} mm (camera); offset error "
-        f"{(camera['time_offset'] + start) * 1e3:.2f} ms, peak {camera['align_peak']:.3f}; live median "
+        f"{(camera['time_offset'] + start) * 1e3:.2f} ms, peak {camera['align_peak']:.3f} (second {camera['align_second_peak']}); live median "
         f"{live_truth['position_median'] * 1e3:.3f} mm; clock lag median {np.median(lag) * 1e3:.2f} ms max "
         f"{lag.max() * 1e3:.2f} ms; camera vs truth {np.sqrt(np.mean(camera_error**2)) * 1e3:.3f} mm"
     )
