@@ -312,21 +312,23 @@ def test_scheduled_events_through_the_cli(tmp_path):
     from floorloc.bench.calibration import load_calibration
 
     cfg = load_config(REAL)
-    events = "2 mass 2 at c1; 4 corrupt 2; 5 unplug 1; 7.5 stop"
+    # Board time; the first event 2 s of host time after the start (speed 2), so that a reader starved on a busy
+    # machine still opens before it (the waits below are failure bounds only, never the board's pace).
+    events = "4 mass 2 at c1; 6 corrupt 2; 7 unplug 1; 9.5 stop"
     board = Board(tmp_path, REAL, "--robot", "none", "--speed", 2, "--seed", 3, "--calibration-out",
                   tmp_path / "cal.toml", "--events", events)  # fmt: skip
     cal = load_calibration(tmp_path / "cal.toml", cfg)
-    with reader_for(board.port, frame_timeout=3.0) as reader:
-        frames = frames_until(reader, lambda out: out and out[-1].board_ms >= 7000)  # after the replug
+    with reader_for(board.port) as reader:
+        frames = frames_until(reader, lambda out: out and out[-1].board_ms >= 9000)  # after the replug
         stats = reader.stats
         until_exit(reader, board.proc)
     rc, err = board.finish()
     assert rc == 0, err
-    assert "Traceback" not in err and "t = 7.500 s: 7.5 stop: done" in err
+    assert "Traceback" not in err and "t = 9.500 s: 9.5 stop: done" in err
     ms = np.array([f.board_ms for f in frames])
-    assert ms[0] < 2000, "the reader opened after the first event"
+    assert ms[0] < 3500, "the reader opened after the first event"
     z = newtons(cal, frames)
-    before, after = z[(ms > 100) & (ms < 2000)], z[(ms >= 2100) & (ms < 5000)]
+    before, after = z[(ms > ms[0] + 100) & (ms < 4000)], z[(ms >= 4100) & (ms < 7000)]
     assert len(before) > 10 and len(after) > 10
     assert np.all(np.abs(before) < 0.05)
     # 2 kg over c1 (channel 0), 5 cm in from the corner of a free plate on four cells: most on c1, all in all its weight.
