@@ -381,6 +381,16 @@ def _plan(path: Path) -> tuple[str, str | int]:
     raise _Refused(_not_writable(mode))
 
 
+def _planned(path, error) -> tuple[str, str, str | int]:
+    """(the path as shown, ``_plan``'s kind and where) of an output, or ``error`` naming it when refused."""
+    shown = os.fspath(path)
+    try:
+        kind, where = _plan(Path(path))
+    except _Refused as why:
+        raise error(f"{shown}: {why}") from None
+    return shown, kind, where
+
+
 def _descriptor(path: Path, link_dir: str, name: str) -> tuple[str, str | int]:
     """A link in /proc: this process's descriptor (``/proc/<pid>/fd/N``) or another path to stream to."""
     own = _FD_DIR.fullmatch(link_dir)
@@ -444,11 +454,7 @@ def write_with(
     the data is on disk: if ``write`` raises, nothing is left and the exception goes on.  A FIFO or device
     is streamed to directly.  An OSError becomes ``error`` with one line naming the path.
     """
-    shown = os.fspath(path)
-    try:
-        kind, where = _plan(Path(path))
-    except _Refused as why:
-        raise error(f"{shown}: {why}") from None
+    shown, kind, where = _planned(path, error)
     if kind != _REPLACE:
         _stream(kind, where, write, error, shown)
         return
@@ -785,11 +791,7 @@ def open_staged(path: str | os.PathLike, error: type[FloorlocError] = FloorlocEr
     a link's target through a temporary file beside it; a FIFO or a device streamed to (opening a FIFO waits for
     its reader).  A directory, block device or socket, a read-only file, or an open that fails, raises
     ``error`` with one line naming the path."""
-    shown = os.fspath(path)
-    try:
-        kind, where = _plan(Path(path))
-    except _Refused as why:
-        raise error(f"{shown}: {why}") from None
+    shown, kind, where = _planned(path, error)
     if kind != _REPLACE:
         try:
             fh = _open_stream(kind, where, "ab", buffering=0)
@@ -886,11 +888,7 @@ def open_append(
     line in the middle of the file.  A directory, block device or socket, or an open that fails, raises
     ``error`` with one line.
     """
-    shown = os.fspath(path)
-    try:
-        kind, where = _plan(Path(path))
-    except _Refused as why:
-        raise error(f"{shown}: {why}") from None
+    shown, kind, where = _planned(path, error)
     try:
         if kind == _REPLACE:
             fd = os.open(where, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o666)  # the umask applies
