@@ -259,9 +259,10 @@ class Board:
             assert said and time.monotonic() < deadline, f"the board did not apply {line!r}"
 
     def finish(self) -> tuple[int, str]:
-        """Wait for it to end: (exit status, stderr)."""
+        """Wait for it to end: (exit status, stderr).  The bound is three waits: its exit joins the board's
+        thread (up to one wait) and, on a loaded machine, a fresh clone's first runs compile as they start."""
         try:
-            _, err = self.proc.communicate(timeout=TIMEOUT)
+            _, err = self.proc.communicate(timeout=3 * TIMEOUT)
         finally:
             if self.proc.poll() is None:
                 self.proc.kill()
