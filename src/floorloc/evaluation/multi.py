@@ -145,10 +145,6 @@ def gospa_series(t, truth: dict, est: dict, cutoff: float = 0.1, order: float = 
 
 def frame_times(truth: dict, est: dict) -> np.ndarray:
     """(T,) [s] every time at which a robot of ``truth`` or a track of ``est`` has a sample, increasing."""
-    return _frame_times(truth, est)
-
-
-def _frame_times(truth: dict, est: dict) -> np.ndarray:
     ts = [_track(tr)[0] for tr in (*truth.values(), *est.values())]
     ts = [x for x in ts if len(x)]
     return np.unique(np.concatenate(ts)) if ts else np.zeros(0)
@@ -159,7 +155,7 @@ def match_tracks(truth: dict, est: dict, cutoff: float = 0.1, t=None, max_dt: fl
     the robots, each pair costing its mean min(distance, cutoff) [m] over the frames where either is present
     (cutoff where only one is); pairs that cost cutoff or more are left out.  t (T,): the frame times (default
     every time either set has)."""
-    t = _frame_times(truth, est) if t is None else np.asarray(t, dtype=float).ravel()
+    t = frame_times(truth, est) if t is None else np.asarray(t, dtype=float).ravel()
     if not truth or not est or len(t) == 0:
         return {}
     a, b = positions_at(t, truth, max_dt), positions_at(t, est, max_dt)
