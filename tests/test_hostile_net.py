@@ -64,21 +64,23 @@ def topic_count(data: bytes, topic: str) -> int:
     return sum(1 for _, ch, _ in mcap_reader.make_reader(io.BytesIO(data)).iter_messages() if ch.topic == topic)
 
 
-@pytest.fixture(scope="module")
-def short_run(tmp_path_factory):
+def simulated(tmp_path_factory, duration: float):
+    """A simulated run of the paper's floor, ``duration`` s long, seed 2 -> its folder."""
     out = tmp_path_factory.mktemp("net") / "run"
-    res = invoke("simulate", SIM, "--duration", "1", "--seed", "2", "--out", out)
+    res = invoke("simulate", SIM, "--duration", str(duration), "--seed", "2", "--out", out)
     assert res.exit_code == 0, res.output
     return out
+
+
+@pytest.fixture(scope="module")
+def short_run(tmp_path_factory):
+    return simulated(tmp_path_factory, 1)
 
 
 @pytest.fixture(scope="module")
 def long_run(tmp_path_factory):
     """A run far longer than a signal takes to arrive (40 s: a minute or more of localizing)."""
-    out = tmp_path_factory.mktemp("net") / "long"
-    res = invoke("simulate", SIM, "--duration", "40", "--seed", "2", "--out", out)
-    assert res.exit_code == 0, res.output
-    return out
+    return simulated(tmp_path_factory, 40)
 
 
 # ----------------------------------------------------------------------------- --mcap onto special files
